@@ -1,0 +1,85 @@
+"""Blender-version-specific calls, in one place (4.5 LTS vs 5.0 API differences)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+
+import bpy
+
+BLENDER_VERSION: tuple[int, int, int] = tuple(bpy.app.version)
+BLENDER_VERSION_STRING: str = bpy.app.version_string
+
+# Part names of the passes in a multilayer EXR written by Cycles.
+EXR_COMBINED = "ViewLayer.Combined"
+EXR_DEPTH = "ViewLayer.Depth"
+EXR_OBJECT_INDEX = "ViewLayer.Object Index" if BLENDER_VERSION >= (4, 2, 0) else "ViewLayer.IndexOB"
+
+
+def set_multilayer_exr_output(image_settings) -> None:
+    if BLENDER_VERSION >= (5, 0, 0):
+        image_settings.media_type = "MULTI_LAYER_IMAGE"
+        image_settings.file_format = "OPEN_EXR_MULTILAYER"
+    else:
+        image_settings.file_format = "OPEN_EXR_MULTILAYER"
+    image_settings.color_depth = "32"
+    image_settings.exr_codec = "NONE"  # a scratch file read back at once: skip compression
+
+
+def reset_to_empty_scene() -> None:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def studio_world_hdri_path(name: str) -> str:
+    folder = bpy.utils.system_resource("DATAFILES", path="studiolights/world")
+    path = os.path.join(folder, f"{name}.exr")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"world HDRI {name!r} not found in {folder}")
+    return path
+
+
+def rigid_body_world_add(scene):
+    with bpy.context.temp_override(scene=scene):
+        bpy.ops.rigidbody.world_add()
+    world = scene.rigidbody_world
+    if world.collection is None:
+        world.collection = bpy.data.collections.new("RigidBodyWorld")
+    return world
+
+
+def rigid_body_world_remove(scene) -> None:
+    """Remove the world; this also frees every object's rigid-body settings."""
+    collection = scene.rigidbody_world.collection
+    with bpy.context.temp_override(scene=scene):
+        bpy.ops.rigidbody.world_remove()
+    if collection is not None:
+        bpy.data.collections.remove(collection)
+
+
+def rigid_body_add(world, obj, body_type: str):
+    # Linking into the world's collection creates the settings directly; the operator would
+    # update the whole view layer per object (quadratic in the object count).
+    world.collection.objects.link(obj)
+    obj.rigid_body.type = body_type
+    return obj.rigid_body
+
+
+@contextlib.contextmanager
+def silenced_output():
+    """Silence Blender's C-level stdout/stderr chatter (per-frame render log, 'Saved:' lines)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)

@@ -1,0 +1,109 @@
+"""Cycles settings, camera placement and reading one view's passes back as arrays."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import bpy
+import numpy as np
+import OpenEXR
+from mathutils import Matrix
+
+from generator.blender import compat
+from generator.camera import T_CV_FROM_BLENDER, Intrinsics, blender_camera_params
+from generator.config import CameraConfig, RenderConfig
+from generator.recipe import View
+from generator.records import RenderedView
+
+_GUIDES = {"none": "RGB", "albedo": "RGB_ALBEDO", "albedo_normal": "RGB_ALBEDO_NORMAL"}
+BACKGROUND_DEPTH = 1e9  # Cycles writes ~1e10 where a ray hits nothing
+
+
+def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.samples = cfg.samples
+    cycles.use_adaptive_sampling = cfg.adaptive_threshold > 0
+    if cfg.adaptive_threshold > 0:
+        cycles.adaptive_threshold = cfg.adaptive_threshold
+    cycles.use_denoising = cfg.denoiser != "none"
+    if cfg.denoiser != "none":
+        cycles.denoiser = "OPENIMAGEDENOISE"
+        cycles.denoising_input_passes = _GUIDES[cfg.denoise_guides]
+        cycles.denoising_prefilter = cfg.denoise_prefilter.upper()
+        cycles.denoising_quality = cfg.denoise_quality.upper()
+    cycles.max_bounces = cfg.max_bounces
+    cycles.use_light_tree = cfg.light_tree
+    cycles.use_auto_tile = True
+    cycles.tile_size = cfg.tile_size
+    cycles.seed = seed
+    scene.render.threads_mode = "FIXED" if cfg.threads else "AUTO"
+    if cfg.threads:
+        scene.render.threads = cfg.threads
+    scene.render.use_persistent_data = True
+    scene.render.film_transparent = False
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure = 0.0
+    scene.view_settings.gamma = 1.0
+    layer = scene.view_layers[0]
+    layer.use_pass_z = True
+    layer.use_pass_object_index = True
+    compat.set_multilayer_exr_output(scene.render.image_settings)
+
+
+def create_camera(scene, intr: Intrinsics, cam_cfg: CameraConfig):
+    params = blender_camera_params(intr)
+    data = bpy.data.cameras.new("camera")
+    data.sensor_fit = "HORIZONTAL"
+    data.sensor_width = params.sensor_width_mm
+    data.lens = params.lens_mm
+    data.shift_x = params.shift_x
+    data.shift_y = params.shift_y
+    data.clip_start = cam_cfg.clip_start_m
+    data.clip_end = cam_cfg.clip_end_m
+    obj = bpy.data.objects.new("camera", data)
+    scene.collection.objects.link(obj)
+    scene.camera = obj
+    scene.render.resolution_x = intr.width
+    scene.render.resolution_y = intr.height
+    scene.render.resolution_percentage = 100
+    scene.render.pixel_aspect_x = params.pixel_aspect_x
+    scene.render.pixel_aspect_y = params.pixel_aspect_y
+    return obj
+
+
+def place_camera(camera_obj, view: View) -> None:
+    camera_obj.matrix_world = Matrix((view.T_world_from_cam @ T_CV_FROM_BLENDER).tolist())
+
+
+def linear_to_srgb8(linear: np.ndarray) -> np.ndarray:
+    """Blender's 'Standard' view transform: the sRGB transfer function, then 8-bit quantisation."""
+    c = np.clip(linear, 0.0, 1.0)
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)
+
+
+def read_passes(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    with OpenEXR.File(path, separate_channels=False) as exr:
+        parts = {part.name(): part.channels for part in exr.parts}
+        combined = next(iter(parts[compat.EXR_COMBINED].values())).pixels
+        depth = next(iter(parts[compat.EXR_DEPTH].values())).pixels
+        index = next(iter(parts[compat.EXR_OBJECT_INDEX].values())).pixels
+    depth = np.where(depth >= BACKGROUND_DEPTH, 0.0, depth).astype(np.float32)
+    return combined[..., :3].astype(np.float32), depth, np.rint(index).astype(np.uint16)
+
+
+def render_view(scene, camera_obj, view: View, scratch_dir: str) -> RenderedView:
+    place_camera(camera_obj, view)
+    path = os.path.join(scratch_dir, f"view_{view.view_id:03d}.exr")
+    scene.render.filepath = path
+    start = time.perf_counter()
+    with compat.silenced_output():
+        bpy.ops.render.render(write_still=True)
+    seconds = time.perf_counter() - start
+    combined, depth, instance_map = read_passes(path)
+    os.remove(path)
+    return RenderedView(view.view_id, linear_to_srgb8(combined), depth, instance_map, seconds)

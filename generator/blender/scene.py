@@ -1,0 +1,128 @@
+"""Building the Blender scene of a SceneRecipe: bin, table, objects, materials, lights, world."""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from mathutils import Matrix, Quaternion, Vector
+
+from generator.blender import compat
+from generator.camera import T_CV_FROM_BLENDER, look_at
+from generator.recipe import Lighting, ObjectInstance, SceneRecipe
+
+TABLE_HALF_SIZE_M = 1.5
+TABLE_THICKNESS_M = 0.04
+
+
+def mesh_object(name: str, vertices: np.ndarray, faces: np.ndarray, pass_index: int = 0):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(np.asarray(vertices, float).tolist(), [], np.asarray(faces, int).tolist())
+    mesh.validate()
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    obj.pass_index = pass_index
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _principled(name: str, base_color, roughness: float, metallic: float):
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (*base_color, 1.0)
+    bsdf.inputs["Roughness"].default_value = roughness
+    bsdf.inputs["Metallic"].default_value = metallic
+    return mat, bsdf
+
+
+def _add_noise_bump(mat, bsdf, scale: float, strength: float, color_variation: float = 0.0) -> None:
+    """Fine procedural relief (and optional colour variation), so flat plastic and tables look real."""
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    noise = nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = scale
+    bump = nodes.new("ShaderNodeBump")
+    bump.inputs["Strength"].default_value = strength
+    links.new(noise.outputs["Fac"], bump.inputs["Height"])
+    links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
+    if color_variation > 0:
+        base = tuple(bsdf.inputs["Base Color"].default_value)
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = tuple(c * (1 - color_variation) for c in base[:3]) + (1.0,)
+        ramp.color_ramp.elements[1].color = tuple(min(1.0, c * (1 + color_variation)) for c in base[:3]) + (1.0,)
+        coarse = nodes.new("ShaderNodeTexNoise")
+        coarse.inputs["Scale"].default_value = scale / 40
+        links.new(coarse.outputs["Fac"], ramp.inputs["Fac"])
+        links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+
+
+def build_bin(recipe: SceneRecipe):
+    mesh = recipe.bin.mesh()
+    obj = mesh_object("bin", mesh.vertices, mesh.faces)
+    mat, bsdf = _principled("bin_polypropylene", recipe.bin.color, recipe.bin.roughness, 0.0)
+    _add_noise_bump(mat, bsdf, scale=300.0, strength=0.03)
+    obj.data.materials.append(mat)
+    return obj
+
+
+def build_table(recipe: SceneRecipe):
+    h, t = TABLE_HALF_SIZE_M, TABLE_THICKNESS_M
+    verts = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-t, 0.0)])
+    faces = np.array([(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)])
+    obj = mesh_object("table", verts, faces)
+    mat, bsdf = _principled("table", recipe.table_color, 0.6, 0.0)
+    _add_noise_bump(mat, bsdf, scale=80.0, strength=0.05, color_variation=0.15)
+    obj.data.materials.append(mat)
+    return obj
+
+
+def build_object(instance: ObjectInstance):
+    mesh = instance.mesh()
+    obj = mesh_object(f"object_{instance.instance_id:03d}_{instance.template}", mesh.vertices, mesh.faces,
+                      pass_index=instance.instance_id)
+    # Smooth shading split at sharp edges keeps curved templates round and boxes crisp.
+    obj.data.polygons.foreach_set("use_smooth", [True] * len(obj.data.polygons))
+    obj.data.set_sharp_from_angle(angle=np.radians(35.0))
+    m = instance.material
+    mat, _ = _principled(f"mat_{instance.instance_id:03d}", m.base_color, m.roughness, m.metallic)
+    obj.data.materials.append(mat)
+    obj.rotation_mode = "QUATERNION"
+    for k, part in enumerate(instance.collision_parts()):
+        child = mesh_object(f"{obj.name}_collision_{k:02d}", part.vertices, part.faces)
+        child.parent = obj
+        child.hide_render = True
+        child.display_type = "WIRE"
+    return obj
+
+
+def place(obj, position, quaternion_wxyz) -> None:
+    obj.matrix_world = Matrix.LocRotScale(Vector(position), Quaternion(quaternion_wxyz), Vector((1, 1, 1)))
+
+
+def build_lighting(lighting: Lighting) -> None:
+    for i, light in enumerate(lighting.area_lights):
+        data = bpy.data.lights.new(f"area_{i}", type="AREA")
+        data.size = light.size_m
+        data.energy = light.power_w
+        obj = bpy.data.objects.new(f"area_{i}", data)
+        bpy.context.scene.collection.objects.link(obj)
+        # Lights, like cameras, emit along their local -Z: the OpenCV look-at flipped into Blender.
+        obj.matrix_world = Matrix((look_at(np.array(light.position), np.zeros(3)) @ T_CV_FROM_BLENDER).tolist())
+
+    world = bpy.data.worlds.new("world")
+    bpy.context.scene.world = world
+    world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    background = nodes["Background"]
+    background.inputs["Strength"].default_value = lighting.hdri_strength
+    env = nodes.new("ShaderNodeTexEnvironment")
+    env.image = bpy.data.images.load(compat.studio_world_hdri_path(lighting.hdri), check_existing=True)
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.inputs["Rotation"].default_value = (0.0, 0.0, lighting.hdri_rotation_rad)
+    coords = nodes.new("ShaderNodeTexCoord")
+    links.new(coords.outputs["Generated"], mapping.inputs["Vector"])
+    links.new(mapping.outputs["Vector"], env.inputs["Vector"])
+    links.new(env.outputs["Color"], background.inputs["Color"])
+
+
+def object_matrix_world(obj) -> np.ndarray:
+    return np.array(obj.matrix_world, dtype=float)

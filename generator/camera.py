@@ -1,0 +1,102 @@
+"""Pinhole camera math (pure numpy): intrinsics, look-at poses, projection, Blender parameters.
+
+Frames follow SPEC 1: camera frame is OpenCV (x right, y down, z forward), world is Z up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+T_CV_FROM_BLENDER = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def intrinsics_from_config(camera) -> Intrinsics:
+    fx = camera.fx if camera.fx is not None else camera.focal_length_mm / camera.sensor_width_mm * camera.width
+    fy = camera.fy if camera.fy is not None else fx
+    cx = camera.cx if camera.cx is not None else camera.width / 2
+    cy = camera.cy if camera.cy is not None else camera.height / 2
+    return Intrinsics(camera.width, camera.height, float(fx), float(fy), float(cx), float(cy))
+
+
+def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """4x4 T_world_from_cam (OpenCV camera) at ``position`` looking at ``target``, image x horizontal."""
+    position, target = np.asarray(position, float), np.asarray(target, float)
+    z = target - position
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-9:  # looking straight down: keep image x along world +x
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, position
+    return T
+
+
+def project(K: np.ndarray, T_cam_from_world: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,3) world points -> ((N,2) continuous pixel coordinates, (N,) camera-frame z)."""
+    p = points_world @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
+    uv = (p @ K.T)[:, :2] / p[:, 2:3]
+    return uv, p[:, 2]
+
+
+def backproject(depth: np.ndarray, K: np.ndarray, T_world_from_cam: np.ndarray) -> np.ndarray:
+    """(H,W) planar depth -> (H,W,3) world points through pixel centres."""
+    h, w = depth.shape
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    x = (u - K[0, 2]) / K[0, 0] * depth
+    y = (v - K[1, 2]) / K[1, 1] * depth
+    p = np.stack([x, y, depth], axis=-1)
+    return p @ T_world_from_cam[:3, :3].T + T_world_from_cam[:3, 3]
+
+
+@dataclass(frozen=True)
+class BlenderCameraParams:
+    """Blender camera/render settings that reproduce K exactly (sensor fit horizontal)."""
+
+    sensor_width_mm: float
+    lens_mm: float
+    shift_x: float
+    shift_y: float
+    pixel_aspect_x: float
+    pixel_aspect_y: float
+
+
+def blender_camera_params(intr: Intrinsics, sensor_width_mm: float = 36.0) -> BlenderCameraParams:
+    # Blender sizes the view plane by the width (sensor fit HORIZONTAL); non-square pixels
+    # (fx != fy) come from the pixel aspect ratio, and shifts are in units of the image width.
+    if intr.fx >= intr.fy:
+        aspect_x, aspect_y = 1.0, intr.fx / intr.fy
+    else:
+        aspect_x, aspect_y = intr.fy / intr.fx, 1.0
+    ycor = aspect_y / aspect_x
+    return BlenderCameraParams(
+        sensor_width_mm=sensor_width_mm,
+        lens_mm=intr.fx * sensor_width_mm / intr.width,
+        shift_x=(intr.width / 2 - intr.cx) / intr.width,
+        shift_y=(intr.cy - intr.height / 2) / intr.width * ycor,
+        pixel_aspect_x=aspect_x,
+        pixel_aspect_y=aspect_y,
+    )
+
+
+def spherical_cap_position(target: np.ndarray, elevation_deg: float, azimuth_deg: float, distance: float) -> np.ndarray:
+    e, a = math.radians(elevation_deg), math.radians(azimuth_deg)
+    return np.asarray(target) + distance * np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])

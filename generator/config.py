@@ -1,0 +1,290 @@
+"""Typed dataset configuration: schema, YAML loading, ``--set`` overrides.
+
+Every field has a default and a description; ``binsynth config-docs`` prints them. Validation
+errors are raised as :class:`ConfigError` with one line naming the file, key path and problem.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from generator.paths import TEMPLATES_DIR
+
+
+# The CC0 world HDRIs that ship inside the bpy wheel (datafiles/studiolights/world).
+HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
+
+
+class ConfigError(ValueError):
+    """A config problem, phrased as one line for the user."""
+
+
+def _range_check(lo_name: str, hi_name: str):
+    def check(value):
+        lo, hi = value
+        if lo > hi:
+            raise ValueError(f"range [{lo}, {hi}] has {lo_name} > {hi_name}")
+        return value
+
+    return check
+
+
+FloatRange = Annotated[tuple[float, float], AfterValidator(_range_check("low", "high"))]
+IntRange = Annotated[tuple[int, int], AfterValidator(_range_check("low", "high"))]
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DatasetConfig(Section):
+    scenes: int = Field(2, ge=1, description="number of scenes (one physics drop each)")
+    views_per_scene: int = Field(3, ge=1, le=999, description="camera viewpoints rendered per scene")
+    seed: int = Field(0, ge=0, description="master seed; scene i uses the stream (seed, i)")
+    min_visible_pixels: int = Field(
+        50, ge=1, description="an object is annotated in a view iff it has at least this many visible pixels"
+    )
+
+
+class CameraConfig(Section):
+    width: int = Field(640, ge=8, le=8192, description="image width in pixels")
+    height: int = Field(480, ge=8, le=8192, description="image height in pixels")
+    fx: float | None = Field(None, gt=0, description="focal length in pixels (default: from focal_length_mm)")
+    fy: float | None = Field(None, gt=0, description="vertical focal length in pixels (default: fx)")
+    cx: float | None = Field(None, description="principal point x in pixels (default: width / 2)")
+    cy: float | None = Field(None, description="principal point y in pixels (default: height / 2)")
+    focal_length_mm: float = Field(4.0, gt=0, description="lens focal length, used when fx is not given")
+    sensor_width_mm: float = Field(4.8, gt=0, description="sensor width, used when fx is not given")
+    elevation_deg: FloatRange = Field((55.0, 90.0), description="view elevation above the bin floor plane")
+    azimuth_deg: FloatRange = Field((0.0, 360.0), description="view azimuth around the bin centre")
+    distance_m: FloatRange = Field((0.85, 1.15), description="camera distance to the look-at point")
+    look_at_jitter_m: float = Field(0.03, ge=0, description="uniform jitter of the look-at point (x, y, z)")
+    clip_start_m: float = Field(0.05, gt=0, description="near clipping distance")
+    clip_end_m: float = Field(20.0, gt=0, description="far clipping distance")
+
+    @model_validator(mode="after")
+    def _elevation_in_cap(self):
+        lo, hi = self.elevation_deg
+        if lo <= 0 or hi > 90:
+            raise ValueError("elevation_deg must lie in (0, 90]")
+        return self
+
+
+class BinConfig(Section):
+    """A small load carrier; defaults are a standard 600 x 400 mm euro container."""
+
+    outer_length_m: float = Field(0.6, gt=0.05, le=3, description="outer length at the rim (x)")
+    outer_width_m: float = Field(0.4, gt=0.05, le=3, description="outer width at the rim (y)")
+    height_m: float = Field(0.175, gt=0.02, le=2, description="outer height")
+    wall_thickness_m: float = Field(0.006, gt=0.001, le=0.05, description="wall thickness")
+    floor_thickness_m: float = Field(0.006, gt=0.001, le=0.05, description="floor thickness")
+    draft_angle_deg: float = Field(2.0, ge=0, le=10, description="wall draft: the bin narrows towards the floor")
+    corner_radius_m: float = Field(0.03, ge=0, description="outer corner radius seen from above")
+    color: tuple[float, float, float] = Field((0.62, 0.04, 0.03), description="linear RGB base colour")
+    roughness: float = Field(0.45, ge=0, le=1, description="surface roughness (polypropylene)")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        half_min = min(self.outer_length_m, self.outer_width_m) / 2
+        if self.corner_radius_m >= half_min:
+            raise ValueError("corner_radius_m must be smaller than half the outer width")
+        if self.floor_thickness_m >= self.height_m:
+            raise ValueError("floor_thickness_m must be smaller than height_m")
+        shrink = self.wall_thickness_m + self.height_m * _tan_deg(self.draft_angle_deg)
+        if shrink >= half_min:
+            raise ValueError("walls and draft leave no floor: reduce wall_thickness_m or draft_angle_deg")
+        return self
+
+
+def _tan_deg(deg: float) -> float:
+    return math.tan(math.radians(deg))
+
+
+class ObjectsConfig(Section):
+    count: IntRange = Field((8, 12), description="objects per scene, sampled uniformly in [low, high]")
+    classes: dict[str, float] = Field(
+        default_factory=lambda: {"box": 1.0, "can": 1.0, "bottle": 1.0, "mug": 1.0, "bowl": 1.0, "fruit": 1.0},
+        description="template name -> sampling weight (templates/objects/<name>.yaml)",
+    )
+    waves: int = Field(1, ge=1, le=10, description="drop the objects in this many successive waves")
+    spawn_gap_m: float = Field(0.03, ge=0, description="clearance above the rim (or pile) where spawning starts")
+
+    @model_validator(mode="after")
+    def _known_classes(self):
+        if self.count[0] < 1:
+            raise ValueError("count must be at least 1: an empty bin has nothing to label")
+        if not self.classes:
+            raise ValueError("classes must name at least one template")
+        for name, weight in self.classes.items():
+            if not (TEMPLATES_DIR / "objects" / f"{name}.yaml").is_file():
+                known = sorted(p.stem for p in (TEMPLATES_DIR / "objects").glob("*.yaml"))
+                raise ValueError(f"unknown template {name!r} (known: {', '.join(known)})")
+            if weight < 0:
+                raise ValueError(f"weight of {name!r} must be >= 0")
+        if sum(self.classes.values()) <= 0:
+            raise ValueError("class weights must not all be zero")
+        return self
+
+
+class PhysicsConfig(Section):
+    fps: int = Field(60, ge=10, le=1000, description="simulation frames per second")
+    substeps_per_frame: int = Field(4, ge=1, le=100, description="rigid-body substeps per frame")
+    solver_iterations: int = Field(20, ge=1, le=1000, description="constraint solver iterations")
+    max_frames: int = Field(400, ge=10, description="give up settling after this many frames per wave")
+    settle_frames: int = Field(8, ge=1, description="consecutive calm frames needed to call a wave settled")
+    settle_linear_speed: float = Field(0.02, gt=0, description="calm means every object is slower than this (m/s)")
+    settle_angular_speed: float = Field(0.3, gt=0, description="... and turns slower than this (rad/s)")
+    collision_margin_m: float = Field(0.0005, ge=0, le=0.01, description="Bullet collision margin")
+    friction: float = Field(0.6, ge=0, le=10, description="friction of objects and bin")
+    restitution: float = Field(0.1, ge=0, le=1, description="bounciness of objects and bin")
+    linear_damping: float = Field(0.1, ge=0, le=1, description="share of linear speed lost per second")
+    angular_damping: float = Field(0.6, ge=0, le=1, description="share of spin lost per second (rolling resistance)")
+
+
+class LightingConfig(Section):
+    area_lights: IntRange = Field((1, 2), description="number of area lights above the bin")
+    area_power_w: FloatRange = Field((80.0, 250.0), description="power of each area light")
+    area_size_m: FloatRange = Field((0.3, 0.8), description="edge length of each square area light")
+    area_height_m: FloatRange = Field((1.0, 1.6), description="height of the area lights above the table")
+    hdri: list[str] = Field(
+        default_factory=lambda: ["city", "courtyard", "forest", "interior", "studio", "sunrise", "sunset"],
+        description="world HDRIs (names of the CC0 studio lights shipped in the bpy wheel)",
+    )
+    hdri_strength: FloatRange = Field((0.3, 1.0), description="world strength")
+
+    @model_validator(mode="after")
+    def _known_hdris(self):
+        if not self.hdri:
+            raise ValueError("hdri must name at least one world HDRI")
+        unknown = [name for name in self.hdri if name not in HDRI_NAMES]
+        if unknown:
+            raise ValueError(f"unknown HDRI {unknown[0]!r} (known: {', '.join(HDRI_NAMES)})")
+        return self
+
+
+class RenderConfig(Section):
+    samples: int = Field(8, ge=1, le=65536, description="Cycles samples per pixel (maximum with adaptive sampling)")
+    adaptive_threshold: float = Field(0.0, ge=0, le=1, description="adaptive sampling noise threshold; 0 = off")
+    denoiser: Literal["openimagedenoise", "none"] = Field("openimagedenoise", description="denoiser")
+    denoise_guides: Literal["none", "albedo", "albedo_normal"] = Field(
+        "albedo_normal", description="guide passes given to the denoiser"
+    )
+    denoise_quality: Literal["high", "balanced", "fast"] = Field("high", description="OpenImageDenoise quality")
+    denoise_prefilter: Literal["none", "fast", "accurate"] = Field("accurate", description="guide prefiltering")
+    max_bounces: int = Field(8, ge=0, le=1024, description="total light path bounces")
+    light_tree: bool = Field(False, description="Cycles light tree (costs time with few lights)")
+    tile_size: int = Field(2048, ge=8, le=8192, description="render tile size in pixels")
+    threads: int = Field(0, ge=0, le=1024, description="CPU threads; 0 = all cores")
+
+
+class Config(Section):
+    dataset: DatasetConfig = DatasetConfig()
+    camera: CameraConfig = CameraConfig()
+    bin: BinConfig = BinConfig()
+    objects: ObjectsConfig = ObjectsConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+    lighting: LightingConfig = LightingConfig()
+    render: RenderConfig = RenderConfig()
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` -> (["a", "b", "c"], value parsed as YAML)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text!r}: expected key.path=value")
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text!r}: value is not valid YAML ({exc.problem})") from None
+    return key.strip().split("."), value
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str], source: str) -> dict[str, Any]:
+    result = _deep_copy(raw)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = result
+        for part in path[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"{source}: --set {text}: {part!r} is not a section")
+            node = child
+        node[path[-1]] = value
+    return result
+
+
+def _deep_copy(value):
+    if isinstance(value, dict):
+        return {k: _deep_copy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_deep_copy(v) for v in value]
+    return value
+
+
+def validate(raw: Any, source: str) -> Config:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: top level must be a mapping of sections, got {type(raw).__name__}")
+    try:
+        return Config.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {_describe(exc)}") from None
+
+
+def _describe(exc: ValidationError) -> str:
+    first = exc.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    if first["type"] == "extra_forbidden":
+        return f"{loc}: unknown key"
+    message = first["msg"]
+    if message.startswith("Value error, "):
+        message = message[len("Value error, "):]
+    more = f" (and {exc.error_count() - 1} more problem(s))" if exc.error_count() > 1 else ""
+    return f"{loc}: {message}, got {first.get('input')!r}{more}"
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{source}: config file not found") from None
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read config ({exc.strerror})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{source}: invalid YAML{where}") from None
+    if raw is not None and not isinstance(raw, dict):
+        raise ConfigError(f"{source}: top level must be a mapping of sections")
+    return validate(apply_overrides(raw or {}, overrides or [], source), source)
+
+
+def describe_defaults() -> str:
+    """Every field with its default and description, as indented text."""
+    lines: list[str] = []
+
+    def walk(model: type[BaseModel], indent: str) -> None:
+        for name, field in model.model_fields.items():
+            annotation = field.annotation
+            if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+                lines.append(f"{indent}{name}:")
+                walk(annotation, indent + "  ")
+                continue
+            default = field.get_default(call_default_factory=True)
+            lines.append(f"{indent}{name}: {default!r}  # {field.description}")
+
+    walk(Config, "")
+    return "\n".join(lines)

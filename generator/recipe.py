@@ -1,0 +1,216 @@
+"""SceneRecipe: everything the seed decides, sampled before Blender builds anything.
+
+Scene ``i`` of a dataset draws only from ``numpy.random.default_rng([seed, i])``, so its
+content never depends on which other scenes are generated, or in which process.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from generator import shapes
+from generator.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
+from generator.config import Config
+from generator.templates import (
+    MaterialParams, build_collision_parts, build_mesh, load_template, sample_dimensions, sample_material,
+)
+
+
+@dataclass(frozen=True)
+class BinParams:
+    outer_length_m: float
+    outer_width_m: float
+    height_m: float
+    wall_thickness_m: float
+    floor_thickness_m: float
+    draft_angle_deg: float
+    corner_radius_m: float
+    color: tuple[float, float, float]
+    roughness: float
+
+    def mesh(self):
+        return shapes.bin_mesh(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
+                               self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
+
+    def inner_floor_half_extents(self) -> tuple[float, float]:
+        return shapes.bin_inner_floor_half_extents(self.outer_length_m, self.outer_width_m, self.height_m,
+                                                   self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)
+
+
+@dataclass(frozen=True)
+class ObjectInstance:
+    instance_id: int  # >= 1; 0 is "no object" in the instance map
+    template: str
+    category_id: int
+    collision: str
+    dimensions: dict[str, float]
+    material: MaterialParams
+    wave: int
+    # Spawn position: x, y in world; z above the wave's spawn base (rim or pile top, known only
+    # after the previous wave has settled). Rotation as a unit quaternion (w, x, y, z).
+    spawn_offset: tuple[float, float, float]
+    spawn_quaternion: tuple[float, float, float, float]
+
+    def mesh(self):
+        return build_mesh(self.template, self.dimensions)
+
+    def collision_parts(self):
+        return build_collision_parts(self.template, self.dimensions)
+
+
+@dataclass(frozen=True)
+class AreaLight:
+    position: tuple[float, float, float]
+    size_m: float
+    power_w: float
+
+
+@dataclass(frozen=True)
+class Lighting:
+    area_lights: list[AreaLight]
+    hdri: str
+    hdri_strength: float
+    hdri_rotation_rad: float
+
+
+@dataclass(frozen=True)
+class View:
+    view_id: int
+    intrinsics: Intrinsics
+    T_world_from_cam: np.ndarray  # 4x4, OpenCV camera frame
+
+    @property
+    def T_cam_from_world(self) -> np.ndarray:
+        return np.linalg.inv(self.T_world_from_cam)
+
+
+@dataclass(frozen=True)
+class SceneRecipe:
+    scene_id: int
+    seed: int
+    bin: BinParams
+    table_color: tuple[float, float, float]
+    objects: list[ObjectInstance]
+    lighting: Lighting
+    views: list[View] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        for view, view_data in zip(self.views, data["views"]):
+            view_data["T_world_from_cam"] = _round(view.T_world_from_cam.tolist())
+            view_data["K"] = _round(view.intrinsics.K.tolist())
+        return data
+
+
+def _round(values, digits: int = 9):
+    if isinstance(values, list):
+        return [_round(v, digits) for v in values]
+    return round(float(values), digits)
+
+
+def random_quaternion(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """Uniform random rotation (Shoemake), as (w, x, y, z)."""
+    u1, u2, u3 = rng.random(3)
+    a, b = math.sqrt(1 - u1), math.sqrt(u1)
+    x, y = a * math.sin(2 * math.pi * u2), a * math.cos(2 * math.pi * u2)
+    z, w = b * math.sin(2 * math.pi * u3), b * math.cos(2 * math.pi * u3)
+    return (w, x, y, z)
+
+
+def _split_waves(count: int, waves: int) -> list[int]:
+    waves = min(waves, count)
+    return [i * waves // count for i in range(count)]
+
+
+def _spawn_offsets(radii: list[float], half_x: float, half_y: float, gap: float,
+                   rng: np.random.Generator) -> list[tuple[float, float, float]]:
+    """Non-overlapping bounding spheres above the floor footprint, packed bottom-up.
+
+    Largest objects are placed first; the spawn volume grows upwards whenever a sphere finds no
+    free spot, so the drop stays as low as the footprint allows.
+    """
+    order = sorted(range(len(radii)), key=lambda i: -radii[i])
+    placed: list[tuple[np.ndarray, float]] = []
+    offsets: list[tuple[float, float, float] | None] = [None] * len(radii)
+    ceiling = 0.0
+    for i in order:
+        r = radii[i]
+        lim_x, lim_y = max(half_x - r, 0.0), max(half_y - r, 0.0)
+        for attempt in range(10_000):
+            if attempt and attempt % 40 == 0:
+                ceiling += 0.5 * r
+            p = np.array([rng.uniform(-lim_x, lim_x), rng.uniform(-lim_y, lim_y), gap + r + rng.uniform(0, ceiling)])
+            if all(np.linalg.norm(p - q) >= r + rq + 0.002 for q, rq in placed):
+                break
+        placed.append((p, r))
+        offsets[i] = tuple(round(float(c), 9) for c in p)
+    return offsets  # type: ignore[return-value]
+
+
+def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
+    rng = np.random.default_rng([config.dataset.seed, scene_id])
+    bin_params = BinParams(**config.bin.model_dump())
+    half_x, half_y = bin_params.inner_floor_half_extents()
+
+    names = sorted(config.objects.classes)
+    weights = np.array([config.objects.classes[n] for n in names], dtype=float)
+    count = int(rng.integers(config.objects.count[0], config.objects.count[1] + 1))
+    chosen = [names[i] for i in rng.choice(len(names), size=count, p=weights / weights.sum())]
+    waves = _split_waves(count, config.objects.waves)
+
+    drafts = []
+    for name in chosen:
+        template = load_template(name)
+        dims = sample_dimensions(template, rng)
+        dims = {k: round(v, 9) for k, v in dims.items()}
+        drafts.append((template, dims, sample_material(template, rng), random_quaternion(rng)))
+    radii = [float(np.linalg.norm(build_mesh(t.name, d).vertices, axis=1).max()) for t, d, _, _ in drafts]
+
+    offsets: list = [None] * count
+    for wave in sorted(set(waves)):
+        members = [i for i in range(count) if waves[i] == wave]
+        for i, off in zip(members, _spawn_offsets([radii[i] for i in members], half_x, half_y,
+                                                  config.objects.spawn_gap_m, rng)):
+            offsets[i] = off
+
+    objects = [
+        ObjectInstance(
+            instance_id=i + 1, template=t.name, category_id=t.category_id, collision=t.collision,
+            dimensions=d, material=m, wave=waves[i], spawn_offset=offsets[i],
+            spawn_quaternion=tuple(round(float(c), 9) for c in q),
+        )
+        for i, (t, d, m, q) in enumerate(drafts)
+    ]
+
+    light_cfg = config.lighting
+    lights = []
+    for _ in range(int(rng.integers(light_cfg.area_lights[0], light_cfg.area_lights[1] + 1))):
+        lights.append(AreaLight(
+            position=(round(float(rng.uniform(-0.5, 0.5)), 6), round(float(rng.uniform(-0.4, 0.4)), 6),
+                      round(float(rng.uniform(*light_cfg.area_height_m)), 6)),
+            size_m=round(float(rng.uniform(*light_cfg.area_size_m)), 6),
+            power_w=round(float(rng.uniform(*light_cfg.area_power_w)), 6),
+        ))
+    lighting = Lighting(
+        area_lights=lights,
+        hdri=light_cfg.hdri[int(rng.integers(len(light_cfg.hdri)))],
+        hdri_strength=round(float(rng.uniform(*light_cfg.hdri_strength)), 6),
+        hdri_rotation_rad=round(float(rng.uniform(0, 2 * math.pi)), 6),
+    )
+    grey = float(rng.uniform(0.25, 0.6))
+    table_color = tuple(round(grey * float(c), 6) for c in rng.uniform(0.9, 1.05, 3))
+
+    cam = config.camera
+    intrinsics = intrinsics_from_config(cam)
+    floor_target = np.array([0.0, 0.0, bin_params.floor_thickness_m + 0.04])
+    views = []
+    for view_id in range(config.dataset.views_per_scene):
+        target = floor_target + rng.uniform(-cam.look_at_jitter_m, cam.look_at_jitter_m, 3)
+        position = spherical_cap_position(target, rng.uniform(*cam.elevation_deg), rng.uniform(*cam.azimuth_deg),
+                                          rng.uniform(*cam.distance_m))
+        views.append(View(view_id, intrinsics, look_at(position, target)))
+
+    return SceneRecipe(scene_id, config.dataset.seed, bin_params, table_color, objects, lighting, views)

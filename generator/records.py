@@ -1,0 +1,41 @@
+"""Plain records passed across the Blender seam: numpy arrays and numbers only."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class SceneError(RuntimeError):
+    """A scene that cannot be produced (e.g. every object fell out of the bin)."""
+
+
+@dataclass
+class RenderedView:
+    view_id: int
+    rgb: np.ndarray  # (H, W, 3) uint8, sRGB
+    depth: np.ndarray  # (H, W) float32, planar z in metres, 0 where nothing is hit
+    instance_map: np.ndarray  # (H, W) uint16, instance_id per pixel, 0 = no object
+    render_seconds: float
+
+
+@dataclass
+class RemovedObject:
+    instance_id: int
+    reason: str
+
+
+@dataclass
+class PhysicsResult:
+    poses: dict[int, np.ndarray]  # instance_id -> 4x4 T_world_from_object, objects kept in the bin
+    removed: list[RemovedObject]
+    waves: list[dict]  # {wave, frames, settled}
+    seconds: float
+
+
+@dataclass
+class SceneResult:
+    physics: PhysicsResult
+    views: list[RenderedView] = field(default_factory=list)
+    build_seconds: float = 0.0

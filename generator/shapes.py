@@ -1,0 +1,237 @@
+"""Procedural meshes (pure numpy/trimesh): object shapes and the bin.
+
+Every builder returns a ``trimesh.Trimesh`` in metres with its real size; object meshes are
+re-centred so the origin is the centre of mass (what the rigid-body solver needs).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Callable
+
+import numpy as np
+import trimesh
+
+SECTIONS = 32
+
+
+def _revolve(profile_rz: list[tuple[float, float]]) -> trimesh.Trimesh:
+    """Revolve a (radius, z) polyline that starts and ends on the axis about +Z."""
+    return trimesh.creation.revolve(np.asarray(profile_rz, dtype=float), sections=SECTIONS)
+
+
+def box(length_m: float, width_m: float, height_m: float) -> trimesh.Trimesh:
+    return trimesh.creation.box(extents=(length_m, width_m, height_m))
+
+
+def cylinder(radius_m: float, height_m: float) -> trimesh.Trimesh:
+    return trimesh.creation.cylinder(radius=radius_m, height=height_m, sections=SECTIONS)
+
+
+def bottle(radius_m: float, height_m: float, neck_radius_m: float) -> trimesh.Trimesh:
+    r, h, n = radius_m, height_m, min(neck_radius_m, 0.9 * radius_m)
+    return _revolve([
+        (0.0, 0.0), (0.92 * r, 0.0), (r, 0.02 * h), (r, 0.62 * h),
+        (0.75 * r, 0.74 * h), (n, 0.82 * h), (n, 0.97 * h), (1.1 * n, 0.975 * h), (1.1 * n, h), (0.0, h),
+    ])
+
+
+def _bowl_profile(r: float, h: float, w: float) -> tuple[list, list]:
+    """Outer and inner (radius, z) wall curves of a bowl, from the foot up to the rim."""
+    angles = np.linspace(0.0, math.pi / 2, 9)
+    foot = 0.45 * r
+    outer = [(foot + (r - foot) * math.sin(a), h * (1 - math.cos(a))) for a in angles]
+    inner = [(max(foot + (r - foot) * math.sin(a) - w, 0.0), w + (h - w) * (1 - math.cos(a))) for a in angles]
+    return outer, inner
+
+
+def bowl(radius_m: float, height_m: float, wall_m: float) -> trimesh.Trimesh:
+    """An open bowl: a quarter-ellipse outer wall on a foot ring, offset inwards by the wall."""
+    outer, inner = _bowl_profile(radius_m, height_m, min(wall_m, 0.3 * height_m))
+    return _revolve([(0.0, 0.0)] + outer + inner[::-1] + [(0.0, min(wall_m, 0.3 * height_m))])
+
+
+def _tube_along_arc(center, major_r: float, minor_r: float, start: float, stop: float, rings: int = 12):
+    """A capped tube swept along an arc in the x-z plane (angles measured from +x towards +z)."""
+    ring_angles = np.linspace(0.0, 2 * math.pi, 12, endpoint=False)
+    verts = []
+    for a in np.linspace(start, stop, rings):
+        spine = np.array([math.cos(a), 0.0, math.sin(a)])
+        tangent_normal = spine  # radial direction of the arc
+        for b in ring_angles:
+            offset = minor_r * (math.cos(b) * tangent_normal + math.sin(b) * np.array([0.0, 1.0, 0.0]))
+            verts.append(np.asarray(center) + major_r * spine + offset)
+    n = len(ring_angles)
+    faces = []
+    for i in range(rings - 1):
+        for j in range(n):
+            a0, a1 = i * n + j, i * n + (j + 1) % n
+            b0, b1 = a0 + n, a1 + n
+            faces += [(a0, b0, a1), (a1, b0, b1)]
+    verts = np.asarray(verts)
+    caps = []
+    for ring, flip in ((0, False), (rings - 1, True)):
+        centre_index = len(verts) + len(caps)
+        caps.append(verts[ring * n:(ring + 1) * n].mean(axis=0))
+        for j in range(n):
+            tri = (centre_index, ring * n + j, ring * n + (j + 1) % n)
+            faces.append(tri[::-1] if flip else tri)
+    mesh = trimesh.Trimesh(np.vstack([verts, caps]), np.asarray(faces), process=True)
+    if mesh.volume < 0:  # winding follows the sweep direction; make the normals point outwards
+        mesh.invert()
+    return mesh
+
+
+def _mug_handle(r: float, h: float, w: float, start_deg: float = -75.0, stop_deg: float = 75.0, rings: int = 12):
+    handle_r = 0.32 * h
+    return _tube_along_arc(
+        center=(r - 0.25 * handle_r, 0.0, 0.5 * h), major_r=handle_r, minor_r=max(0.5 * w, 0.05 * handle_r) * 1.4,
+        start=math.radians(start_deg), stop=math.radians(stop_deg), rings=rings,
+    )
+
+
+def mug(radius_m: float, height_m: float, wall_m: float) -> trimesh.Trimesh:
+    r, h, w = radius_m, height_m, min(wall_m, 0.3 * radius_m)
+    body = _revolve([(0.0, 0.0), (r, 0.0), (r, h), (r - w, h), (r - w, w), (0.0, w)])
+    return trimesh.util.concatenate([body, _mug_handle(r, h, w)])
+
+
+def ellipsoid(radius_x_m: float, radius_y_m: float, radius_z_m: float) -> trimesh.Trimesh:
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    sphere.apply_scale((radius_x_m, radius_y_m, radius_z_m))
+    return sphere
+
+
+SHAPES: dict[str, Callable[..., trimesh.Trimesh]] = {
+    "box": box,
+    "cylinder": cylinder,
+    "bottle": bottle,
+    "bowl": bowl,
+    "mug": mug,
+    "ellipsoid": ellipsoid,
+}
+
+
+# --- convex collision parts for concave shapes --------------------------------------------------
+# Bullet's triangle-mesh collision for moving bodies (GImpact) is ~100x slower than convex
+# shapes, so concave templates collide as a compound of convex pieces that follow the surface.
+
+COLLISION_SECTORS = 12
+
+
+def _revolved_quads(quads_rz: list[list[tuple[float, float]]], sectors: int = COLLISION_SECTORS) -> list[np.ndarray]:
+    """Each profile polygon swept over each angular sector, as the point set of one convex piece."""
+    parts = []
+    edges = np.linspace(0.0, 2 * math.pi, sectors + 1)
+    for quad in quads_rz:
+        rz = np.asarray(quad, float)
+        for a0, a1 in zip(edges[:-1], edges[1:]):
+            pts = [(r * math.cos(a), r * math.sin(a), z) for a in (a0, a1) for r, z in rz]
+            parts.append(np.asarray(pts))
+    return parts
+
+
+def _disk(radius: float, z0: float, z1: float) -> np.ndarray:
+    a = np.linspace(0.0, 2 * math.pi, SECTIONS, endpoint=False)
+    ring = np.column_stack([radius * np.cos(a), radius * np.sin(a)])
+    return np.vstack([np.column_stack([ring, np.full(SECTIONS, z)]) for z in (z0, z1)])
+
+
+def _mug_parts(radius_m: float, height_m: float, wall_m: float) -> list[np.ndarray]:
+    r, h, w = radius_m, height_m, min(wall_m, 0.3 * radius_m)
+    parts = _revolved_quads([[(r - w, 0.0), (r, 0.0), (r, h), (r - w, h)]])
+    parts.append(_disk(r - w, 0.0, w))
+    for start, stop in ((-75, -25), (-25, 25), (25, 75)):
+        parts.append(_mug_handle(r, h, w, start, stop, rings=4).vertices)
+    return parts
+
+
+def _bowl_parts(radius_m: float, height_m: float, wall_m: float) -> list[np.ndarray]:
+    w = min(wall_m, 0.3 * height_m)
+    outer, inner = _bowl_profile(radius_m, height_m, w)
+    quads = [outer[a:b + 1] + inner[a:b + 1][::-1] for a, b in ((0, 3), (3, 6), (6, 8))]
+    return _revolved_quads(quads) + [_disk(0.45 * radius_m, 0.0, w)]
+
+
+COLLISION_PARTS: dict[str, Callable[..., list[np.ndarray]]] = {"mug": _mug_parts, "bowl": _bowl_parts}
+
+
+def shape_parameters(shape: str) -> list[str]:
+    import inspect
+
+    return list(inspect.signature(SHAPES[shape]).parameters)
+
+
+def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.Trimesh, list[np.ndarray]]:
+    """(mesh, convex collision parts) of one instance, origin at its centre of mass, in metres.
+
+    The parts list is empty for shapes that collide as the convex hull of the whole mesh.
+    """
+    mesh, parts = _cached_geometry(shape, tuple(sorted(dimensions.items())))
+    return mesh.copy(), [p.copy() for p in parts]
+
+
+@lru_cache(maxsize=256)
+def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, list[np.ndarray]]:
+    dimensions = dict(dimensions)
+    mesh = SHAPES[shape](**dimensions)
+    centre = mesh.center_mass if mesh.is_volume else mesh.bounds.mean(axis=0)
+    mesh.apply_translation(-centre)
+    parts = [p - centre for p in COLLISION_PARTS[shape](**dimensions)] if shape in COLLISION_PARTS else []
+    return mesh, parts
+
+
+def object_mesh(shape: str, dimensions: dict[str, float]) -> trimesh.Trimesh:
+    """The mesh of one object instance, origin at its centre of mass, in metres."""
+    return object_geometry(shape, dimensions)[0]
+
+
+# --- the bin --------------------------------------------------------------------------------
+
+def rounded_rectangle(length: float, width: float, radius: float, corner_segments: int = 6) -> np.ndarray:
+    """(M, 2) counter-clockwise outline of a rectangle centred at the origin with rounded corners."""
+    radius = max(0.0, min(radius, 0.5 * min(length, width) - 1e-6))
+    hx, hy = length / 2 - radius, width / 2 - radius
+    points = []
+    for cx, cy, start in ((hx, hy, 0.0), (-hx, hy, 0.5 * math.pi), (-hx, -hy, math.pi), (hx, -hy, 1.5 * math.pi)):
+        for k in range(corner_segments + 1):
+            a = start + 0.5 * math.pi * k / corner_segments
+            points.append((cx + radius * math.cos(a), cy + radius * math.sin(a)))
+    return np.asarray(points)
+
+
+def bin_inner_floor_half_extents(length, width, height, wall, floor, draft_deg) -> tuple[float, float]:
+    """Half extents (x, y) of the inner floor rectangle (ignoring corner rounding)."""
+    inset = wall + (height - floor) * math.tan(math.radians(draft_deg))
+    return length / 2 - inset, width / 2 - inset
+
+
+def bin_mesh(length, width, height, wall, floor, draft_deg, corner_radius) -> trimesh.Trimesh:
+    """A closed open-top container standing on z = 0; (length, width) is the outer rim footprint."""
+    tan = math.tan(math.radians(draft_deg))
+    outer_taper = height * tan
+    inner_taper = (height - floor) * tan
+    loops = [
+        (rounded_rectangle(length - 2 * outer_taper, width - 2 * outer_taper, corner_radius - outer_taper), 0.0),
+        (rounded_rectangle(length, width, corner_radius), height),
+        (rounded_rectangle(length - 2 * wall, width - 2 * wall, corner_radius - wall), height),
+        (rounded_rectangle(length - 2 * (wall + inner_taper), width - 2 * (wall + inner_taper),
+                           corner_radius - wall - inner_taper), floor),
+    ]
+    m = len(loops[0][0])
+    verts = np.vstack([np.column_stack([xy, np.full(m, z)]) for xy, z in loops])
+    faces = []
+    for ring in range(3):
+        for j in range(m):
+            a0, a1 = ring * m + j, ring * m + (j + 1) % m
+            b0, b1 = a0 + m, a1 + m
+            faces += [(a0, a1, b1), (a0, b1, b0)]
+    centres = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, floor]])
+    bottom_centre, floor_centre = len(verts), len(verts) + 1
+    for j in range(m):
+        faces.append((bottom_centre, (j + 1) % m, j))
+        faces.append((floor_centre, 3 * m + j, 3 * m + (j + 1) % m))
+    mesh = trimesh.Trimesh(np.vstack([verts, centres]), np.asarray(faces), process=True)
+    mesh.fix_normals()
+    return mesh
