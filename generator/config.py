@@ -148,7 +148,7 @@ class PhysicsConfig(Section):
 
 class LightingConfig(Section):
     area_lights: IntRange = Field((1, 2), description="number of area lights above the bin")
-    area_power_w: FloatRange = Field((80.0, 250.0), description="power of each area light")
+    area_power_w: FloatRange = Field((15.0, 45.0), description="power of each area light")
     area_size_m: FloatRange = Field((0.3, 0.8), description="edge length of each square area light")
     area_height_m: FloatRange = Field((1.0, 1.6), description="height of the area lights above the table")
     hdri: list[str] = Field(

@@ -200,7 +200,7 @@ def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
         hdri_strength=round(float(rng.uniform(*light_cfg.hdri_strength)), 6),
         hdri_rotation_rad=round(float(rng.uniform(0, 2 * math.pi)), 6),
     )
-    grey = float(rng.uniform(0.25, 0.6))
+    grey = float(rng.uniform(0.15, 0.45))
     table_color = tuple(round(grey * float(c), 6) for c in rng.uniform(0.9, 1.05, 3))
 
     cam = config.camera

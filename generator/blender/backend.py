@@ -42,7 +42,8 @@ def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None
 def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, PhysicsResult, float]:
     """Reset Blender, build the scene and run the drop; returns (scene, physics result, build seconds)."""
     start = time.perf_counter()
-    compat.reset_to_empty_scene()
+    with compat.silenced_output():  # Cycles' one-off device probing chatter
+        compat.reset_to_empty_scene()
     scene = bpy.context.scene
     bin_obj = scene_build.build_bin(recipe)
     table_obj = scene_build.build_table(recipe)
@@ -88,7 +89,8 @@ def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, Physics
 
 def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -> Iterator[RenderedView]:
     """Render the recipe's views one by one (persistent data keeps the scene between them)."""
-    render.configure_cycles(scene, config.render, seed=recipe.scene_id)
+    with compat.silenced_output():
+        render.configure_cycles(scene, config.render, seed=recipe.scene_id)
     camera = render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
     for view in recipe.views:
         yield render.render_view(scene, camera, view, scratch_dir)

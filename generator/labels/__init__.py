@@ -1,0 +1,1 @@
+"""Label computation on numpy arrays only (never imports bpy)."""

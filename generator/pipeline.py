@@ -1,0 +1,173 @@
+"""Dataset generation: config -> recipes -> Blender -> labels -> files on disk.
+
+Each scene is written into ``scenes/<id>.partial`` and renamed into place only when every one of
+its files is on disk, so a crash never leaves a scene that looks finished.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import yaml
+
+import generator
+from generator.config import Config
+from generator.labels.instances import visible_instances
+from generator.recipe import SceneRecipe, sample_scene_recipe
+from generator.records import PhysicsResult, RenderedView
+from generator.writers import atomic, coco, images, layout
+
+
+@dataclass
+class StageTimes:
+    """Seconds per stage, summed over the run (per-view figures are divided by the view count)."""
+
+    startup: float = 0.0
+    scene_build: float = 0.0
+    physics: float = 0.0
+    render: float = 0.0
+    labels: float = 0.0
+    writing: float = 0.0
+    views: int = 0
+    scenes: int = 0
+    render_per_view: list[float] = field(default_factory=list)
+    labels_per_view: list[float] = field(default_factory=list)
+    writing_per_view: list[float] = field(default_factory=list)
+
+
+@dataclass
+class GenerationSummary:
+    out_dir: Path
+    scenes: int
+    images: int
+    annotations: int
+    removed_objects: int
+    times: StageTimes
+
+
+def _pose_record(pose) -> list:
+    return [[round(float(v), 9) for v in row] for row in pose]
+
+
+def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, image_records: list, annotation_records: list) -> dict:
+    return {
+        "scene_id": recipe.scene_id,
+        "recipe": recipe.to_dict(),
+        "objects": [
+            {"instance_id": i.instance_id, "template": i.template, "category_id": i.category_id,
+             "T_world_from_object": _pose_record(physics.poses[i.instance_id])}
+            for i in recipe.objects if i.instance_id in physics.poses
+        ],
+        "removed": [asdict(r) for r in physics.removed],
+        "physics": {"waves": physics.waves},
+        "images": image_records,
+        "annotations": annotation_records,
+    }
+
+
+def _write_view(scene_dir: Path, recipe: SceneRecipe, rendered: RenderedView, config: Config,
+                times: StageTimes) -> tuple[dict, list]:
+    view = recipe.views[rendered.view_id]
+    start = time.perf_counter()
+    visible = visible_instances(rendered.instance_map, config.dataset.min_visible_pixels)
+    files = layout.view_files(recipe.scene_id, view.view_id)
+    image = coco.image_record(recipe, view, files)
+    annotations = coco.annotation_records(recipe, view, visible)
+    labels_s = time.perf_counter() - start
+
+    start = time.perf_counter()
+    # Records name files relative to the dataset root; they are written into the partial scene dir.
+    images.write_rgb_png(scene_dir / Path(files["rgb"]).name, rendered.rgb)
+    images.write_depth_exr(scene_dir / Path(files["depth"]).name, rendered.depth)
+    images.write_instance_png(scene_dir / Path(files["instance"]).name, rendered.instance_map)
+    writing_s = time.perf_counter() - start
+
+    times.render += rendered.render_seconds
+    times.labels += labels_s
+    times.writing += writing_s
+    times.render_per_view.append(rendered.render_seconds)
+    times.labels_per_view.append(labels_s)
+    times.writing_per_view.append(writing_s)
+    times.views += 1
+    return image, annotations
+
+
+def generate(config: Config, out_dir: Path, *, overwrite: bool = False,
+             on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
+    """Generate the whole dataset described by ``config`` into ``out_dir``.
+
+    ``on_view(scene_id, view_id)`` is called after each view is on disk (progress reporting).
+    """
+    out_dir = Path(out_dir)
+    times = StageTimes()
+    start = time.perf_counter()
+    layout.prepare_output_dir(out_dir, overwrite)
+    atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
+    from generator.blender import backend  # imports bpy: only once the inputs are known to be good
+
+    times.startup = time.perf_counter() - start
+    all_images, all_annotations, removed = [], [], 0
+    scenes_root = out_dir / layout.SCENES
+    with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
+        for scene_id in range(config.dataset.scenes):
+            recipe = sample_scene_recipe(config, scene_id)
+            final_dir = scenes_root / layout.scene_dir_name(scene_id)
+            partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
+            shutil.rmtree(partial, ignore_errors=True)
+            partial.mkdir(parents=True)
+
+            scene, physics, build_s = backend.build_and_drop(recipe, config)
+            times.scene_build += build_s
+            times.physics += physics.seconds
+            image_records, annotation_records = [], []
+            for rendered in backend.render_views(scene, recipe, config, scratch):
+                image, annotations = _write_view(partial, recipe, rendered, config, times)
+                image_records.append(image)
+                annotation_records += annotations
+                if on_view:
+                    on_view(scene_id, rendered.view_id)
+
+            start = time.perf_counter()
+            atomic.write_json(partial / layout.SCENE_RECORD,
+                              _scene_record(recipe, physics, image_records, annotation_records))
+            partial.rename(final_dir)
+            times.writing += time.perf_counter() - start
+            times.scenes += 1
+            all_images += image_records
+            all_annotations += annotation_records
+            removed += len(physics.removed)
+
+    start = time.perf_counter()
+    info = {"description": "binsynth synthetic bin-picking dataset", "version": generator.__version__,
+            "seed": config.dataset.seed}
+    atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(all_images, all_annotations, info))
+    times.writing += time.perf_counter() - start
+    atomic.write_json(out_dir / layout.MANIFEST, _manifest(config, backend.blender_version(), times, removed))
+    return GenerationSummary(out_dir, times.scenes, len(all_images), len(all_annotations), removed, times)
+
+
+def _manifest(config: Config, blender_version: str, times: StageTimes, removed: int) -> dict:
+    return {
+        "binsynth_version": generator.__version__,
+        "blender_version": blender_version,
+        "python_version": platform.python_version(),
+        "seed": config.dataset.seed,
+        "config": config.to_dict(),
+        "scenes": times.scenes,
+        "views": times.views,
+        "removed_objects": removed,
+        "timings_s": {k: round(v, 4) for k, v in asdict(times).items() if isinstance(v, float)},
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
+def load_annotations(out_dir: Path) -> dict:
+    return json.loads((Path(out_dir) / layout.ANNOTATIONS).read_text(encoding="utf-8"))

@@ -1,0 +1,1 @@
+"""Writers: atomic files, images, COCO, manifest. They take plain data, never the live scene."""

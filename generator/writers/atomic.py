@@ -1,0 +1,46 @@
+"""Atomic file writes: a reader sees the old file or the whole new one, never a partial file."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def write_via_temp(path: Path, write: Callable[[str], None]) -> None:
+    """Call ``write(temp_path)`` for a temp file beside ``path``, fsync it, then rename it over ``path``."""
+    path = Path(path)
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(temp)
+        with open(temp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.chmod(temp, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the file the usual permissions
+        os.replace(temp, path)
+    except BaseException:
+        if os.path.exists(temp):
+            os.remove(temp)
+        raise
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    def write(temp: str) -> None:
+        with open(temp, "wb") as handle:
+            handle.write(data)
+
+    write_via_temp(path, write)
+
+
+def write_json(path: Path, data) -> None:
+    """Deterministic JSON: sorted keys, fixed separators, newline at the end."""
+    write_bytes(path, (json.dumps(data, sort_keys=True, separators=(",", ":")) + "\n").encode("utf-8"))
+
+
+def write_text(path: Path, text: str) -> None:
+    write_bytes(path, text.encode("utf-8"))

@@ -1,0 +1,71 @@
+"""COCO records (SPEC 9): images with camera, visible-mask annotations, categories."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from generator.labels.instances import VisibleInstance
+from generator.recipe import SceneRecipe, View
+from generator.templates import all_templates
+
+MAX_VIEWS_PER_SCENE = 1000
+MAX_INSTANCES_PER_VIEW = 1000
+
+
+def image_id(scene_id: int, view_id: int) -> int:
+    """Globally unique from the scene index alone (so shards merge without renumbering); never 0."""
+    return scene_id * MAX_VIEWS_PER_SCENE + view_id + 1
+
+
+def annotation_id(image: int, instance_id: int) -> int:
+    return image * MAX_INSTANCES_PER_VIEW + instance_id
+
+
+def _matrix(m: np.ndarray) -> list:
+    return [[round(float(v), 9) for v in row] for row in m]
+
+
+def image_record(recipe: SceneRecipe, view: View, files: dict[str, str]) -> dict:
+    intr = view.intrinsics
+    return {
+        "id": image_id(recipe.scene_id, view.view_id),
+        "file_name": files["rgb"],
+        "depth_file": files["depth"],
+        "instance_file": files["instance"],
+        "width": intr.width,
+        "height": intr.height,
+        "scene_id": recipe.scene_id,
+        "view_id": view.view_id,
+        "camera": {
+            "K": _matrix(intr.K),
+            "T_cam_from_world": _matrix(view.T_cam_from_world),
+            "width": intr.width,
+            "height": intr.height,
+        },
+    }
+
+
+def annotation_records(recipe: SceneRecipe, view: View, visible: list[VisibleInstance]) -> list[dict]:
+    category = {inst.instance_id: inst.category_id for inst in recipe.objects}
+    img = image_id(recipe.scene_id, view.view_id)
+    return [
+        {
+            "id": annotation_id(img, v.instance_id),
+            "image_id": img,
+            "category_id": category[v.instance_id],
+            "instance_id": v.instance_id,
+            "bbox": list(v.bbox),
+            "segmentation": v.rle,
+            "area": v.area,
+            "iscrowd": 0,
+        }
+        for v in visible
+    ]
+
+
+def categories() -> list[dict]:
+    return [{"id": t.category_id, "name": t.name, "supercategory": t.supercategory} for t in all_templates()]
+
+
+def dataset(images: list[dict], annotations: list[dict], info: dict) -> dict:
+    return {"info": info, "images": images, "annotations": annotations, "categories": categories()}

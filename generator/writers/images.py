@@ -1,0 +1,47 @@
+"""RGB PNG, 16-bit instance PNG and float32 depth EXR, each written atomically."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import OpenEXR
+
+from generator.writers.atomic import write_bytes, write_via_temp
+
+DEPTH_CHANNEL = "Y"  # a single luminance channel: OpenCV and Blender read it as a grey image
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return data.tobytes()
+
+
+def write_rgb_png(path: Path, rgb: np.ndarray) -> None:
+    write_bytes(path, _png(np.ascontiguousarray(rgb[..., ::-1])))
+
+
+def write_instance_png(path: Path, instance_map: np.ndarray) -> None:
+    write_bytes(path, _png(instance_map.astype(np.uint16)))
+
+
+def write_depth_exr(path: Path, depth: np.ndarray) -> None:
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    channels = {DEPTH_CHANNEL: np.ascontiguousarray(depth, dtype=np.float32)}
+    write_via_temp(path, lambda temp: OpenEXR.File(header, channels).write(temp))
+
+
+def read_depth_exr(path: Path) -> np.ndarray:
+    with OpenEXR.File(str(path)) as exr:
+        return np.asarray(exr.channels()[DEPTH_CHANNEL].pixels, dtype=np.float32)
+
+
+def read_instance_png(path: Path) -> np.ndarray:
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+
+
+def read_rgb_png(path: Path) -> np.ndarray:
+    return cv2.imread(str(path), cv2.IMREAD_COLOR)[..., ::-1]

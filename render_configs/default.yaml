@@ -1,0 +1,22 @@
+# Quick default: a small demo dataset in a few minutes on 2 CPU cores.
+# Every key is optional; `python -m generator config-docs` lists all of them with defaults.
+dataset:
+  scenes: 3
+  views_per_scene: 3
+  seed: 0
+  min_visible_pixels: 50
+camera:
+  width: 640
+  height: 480
+  focal_length_mm: 4.0
+  sensor_width_mm: 4.8
+  elevation_deg: [55, 90]
+  distance_m: [0.85, 1.15]
+objects:
+  count: [8, 14]
+  classes: {box: 1, can: 1, bottle: 1, mug: 1, bowl: 1, fruit: 1}
+render:
+  samples: 8
+  denoiser: openimagedenoise
+  denoise_guides: albedo_normal
+  light_tree: false
