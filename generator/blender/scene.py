@@ -66,9 +66,11 @@ def build_bin(recipe: SceneRecipe):
 
 def build_table(recipe: SceneRecipe):
     h, t = TABLE_HALF_SIZE_M, TABLE_THICKNESS_M
-    verts = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-t, 0.0)])
+    verts = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-t / 2, t / 2)])
     faces = np.array([(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)])
     obj = mesh_object("table", verts, faces)
+    # Bullet's BOX shape is centred on the object origin, so the origin must be the box centre.
+    obj.location = (0.0, 0.0, -t / 2)
     mat, bsdf = _principled("table", recipe.table_color, 0.6, 0.0)
     _add_noise_bump(mat, bsdf, scale=80.0, strength=0.05, color_variation=0.15)
     obj.data.materials.append(mat)

@@ -1,0 +1,171 @@
+"""End-to-end: real bpy, real Cycles, tiny resolution. Labels are checked against geometry."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+
+import numpy as np
+import pytest
+import trimesh
+from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+from pycocotools.cocoeval import COCOeval
+
+from generator.camera import backproject
+from generator.templates import build_mesh
+from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+from tests.conftest import read_json
+
+
+def scene_records(dataset):
+    return [read_json(p) for p in sorted((dataset / "scenes").glob("*/scene.json"))]
+
+
+def world_meshes(scene):
+    dims = {o["instance_id"]: o for o in scene["recipe"]["objects"]}
+    meshes = {}
+    for obj in scene["objects"]:
+        mesh = build_mesh(obj["template"], dims[obj["instance_id"]]["dimensions"])
+        mesh.apply_transform(np.array(obj["T_world_from_object"]))
+        meshes[obj["instance_id"]] = mesh
+    return meshes
+
+
+def bin_mesh(scene):
+    from generator.shapes import bin_mesh as make
+    b = scene["recipe"]["bin"]
+    return make(b["outer_length_m"], b["outer_width_m"], b["height_m"], b["wall_thickness_m"],
+                b["floor_thickness_m"], b["draft_angle_deg"], b["corner_radius_m"])
+
+
+def test_layout_and_files(dataset):
+    coco = read_json(dataset / "annotations.json")
+    manifest = read_json(dataset / "manifest.json")
+    assert manifest["scenes"] == 2 and manifest["views"] == 4
+    assert manifest["blender_version"].startswith("5.0")
+    assert manifest["config"]["dataset"]["seed"] == 7
+    assert (dataset / "config.yaml").is_file()
+    assert not list(dataset.rglob("*.partial")) and not list(dataset.rglob("*.tmp*"))
+    assert len(coco["images"]) == 4
+    for image in coco["images"]:
+        rgb = read_rgb_png(dataset / image["file_name"])
+        depth = read_depth_exr(dataset / image["depth_file"])
+        instance = read_instance_png(dataset / image["instance_file"])
+        assert rgb.shape == (120, 160, 3) and rgb.dtype == np.uint8 and 20 < rgb.mean() < 235
+        assert depth.shape == (120, 160) and depth.dtype == np.float32
+        assert instance.shape == (120, 160) and instance.dtype == np.uint16
+        assert 0.3 < depth[depth > 0].min() and depth.max() < 3.0
+
+
+def test_rle_equals_instance_map_and_bbox_equals_mask_extent(dataset):
+    coco = read_json(dataset / "annotations.json")
+    images = {im["id"]: im for im in coco["images"]}
+    assert coco["annotations"]
+    seen = set()
+    for ann in coco["annotations"]:
+        image = images[ann["image_id"]]
+        instance = read_instance_png(dataset / image["instance_file"])
+        expected = instance == ann["instance_id"]
+        decoded = mask_utils.decode(ann["segmentation"]).astype(bool)
+        assert np.array_equal(decoded, expected)
+        assert ann["area"] == int(expected.sum())
+        ys, xs = np.nonzero(expected)
+        assert ann["bbox"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+        assert ann["iscrowd"] == 0
+        seen.add((ann["image_id"], ann["instance_id"]))
+    # every instance above the visibility threshold is annotated, none below it
+    for image in coco["images"]:
+        ids, counts = np.unique(read_instance_png(dataset / image["instance_file"]), return_counts=True)
+        for instance_id, count in zip(ids, counts):
+            if instance_id:
+                assert ((image["id"], int(instance_id)) in seen) == (count >= 10)
+
+
+def test_ground_truth_as_detections_scores_ap_one(dataset):
+    gt_path = dataset / "annotations.json"
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO(str(gt_path))
+        detections = [{"image_id": a["image_id"], "category_id": a["category_id"], "segmentation": a["segmentation"],
+                       "bbox": a["bbox"], "score": 1.0} for a in gt.dataset["annotations"]]
+        for kind in ("segm", "bbox"):
+            evaluator = COCOeval(gt, gt.loadRes(detections), kind)
+            evaluator.evaluate()
+            evaluator.accumulate()
+            evaluator.summarize()
+            assert evaluator.stats[0] == pytest.approx(1.0)
+
+
+def test_camera_record_and_floor_depth_back_project_to_the_floor_plane(dataset):
+    coco = read_json(dataset / "annotations.json")
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    checked = 0
+    for image in coco["images"]:
+        scene = scenes[image["scene_id"]]
+        b = scene["recipe"]["bin"]
+        K = np.array(image["camera"]["K"])
+        T_world_from_cam = np.linalg.inv(np.array(image["camera"]["T_cam_from_world"]))
+        depth = read_depth_exr(dataset / image["depth_file"])
+        instance = read_instance_png(dataset / image["instance_file"])
+        points = backproject(depth, K, T_world_from_cam)
+        hx = b["outer_length_m"] / 2 - b["wall_thickness_m"] - b["height_m"] * np.tan(np.radians(b["draft_angle_deg"]))
+        hy = b["outer_width_m"] / 2 - b["wall_thickness_m"] - b["height_m"] * np.tan(np.radians(b["draft_angle_deg"]))
+        # background pixels whose surface lies over the inner floor, away from the walls
+        floor = (instance == 0) & (depth > 0) & (np.abs(points[..., 0]) < hx - 0.03) & \
+                (np.abs(points[..., 1]) < hy - 0.03) & (points[..., 2] < b["height_m"] / 2)
+        assert floor.sum() > 200
+        heights = points[floor][:, 2]
+        assert np.abs(heights - b["floor_thickness_m"]).max() < 0.002
+        checked += 1
+    assert checked == 4
+
+
+def test_object_pixels_back_project_onto_that_objects_surface(dataset):
+    """Depth, instance map, K and poses agree: no pixel offset between masks and geometry."""
+    coco = read_json(dataset / "annotations.json")
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    for image in coco["images"]:
+        meshes = world_meshes(scenes[image["scene_id"]])
+        K = np.array(image["camera"]["K"])
+        T_world_from_cam = np.linalg.inv(np.array(image["camera"]["T_cam_from_world"]))
+        depth = read_depth_exr(dataset / image["depth_file"])
+        instance = read_instance_png(dataset / image["instance_file"])
+        points = backproject(depth, K, T_world_from_cam)
+        for instance_id, mesh in meshes.items():
+            pixels = points[instance == instance_id]
+            if len(pixels) < 10:
+                continue
+            distance = np.abs(trimesh.proximity.signed_distance(mesh, pixels))
+            assert np.median(distance) < 0.001 and np.percentile(distance, 95) < 0.003
+
+
+def test_objects_rest_inside_the_bin_without_floating_or_interpenetrating(dataset):
+    for scene in scene_records(dataset):
+        meshes = world_meshes(scene)
+        container = bin_mesh(scene)
+        b = scene["recipe"]["bin"]
+        assert meshes, "every object left the bin"
+        assert len(meshes) + len(scene["removed"]) == len(scene["recipe"]["objects"])
+        assert all(w["settled"] for w in scene["physics"]["waves"])
+        for instance_id, mesh in meshes.items():
+            centre = mesh.center_mass
+            assert abs(centre[0]) < b["outer_length_m"] / 2 and abs(centre[1]) < b["outer_width_m"] / 2
+            assert centre[2] > b["floor_thickness_m"]
+            samples = np.vstack([mesh.vertices, mesh.sample(500, seed=instance_id)])
+            supports = [container] + [m for i, m in meshes.items() if i != instance_id]
+            # no interpenetration: no point of this object lies more than 3 mm inside another body
+            depth_inside = max(float(trimesh.proximity.signed_distance(other, samples).max()) for other in supports)
+            assert depth_inside < 0.003, (scene["scene_id"], instance_id, depth_inside)
+            # no floating: something touches it (within 2 mm) — the bin or another object
+            gap = min(float(np.abs(trimesh.proximity.signed_distance(other, samples)).min()) for other in supports)
+            assert gap < 0.002, (scene["scene_id"], instance_id, gap)
+
+
+def test_same_config_and_seed_give_identical_labels_across_processes(dataset, dataset_via_cli):
+    assert (dataset / "annotations.json").read_bytes() == (dataset_via_cli / "annotations.json").read_bytes()
+    for a, b in zip(sorted((dataset / "scenes").glob("*/scene.json")),
+                    sorted((dataset_via_cli / "scenes").glob("*/scene.json"))):
+        assert a.read_bytes() == b.read_bytes()
+    for a, b in zip(sorted((dataset / "scenes").glob("*/instance_*.png")),
+                    sorted((dataset_via_cli / "scenes").glob("*/instance_*.png"))):
+        assert a.read_bytes() == b.read_bytes()

@@ -1,0 +1,94 @@
+"""Templates, procedural meshes and scene recipes (pure numpy, no Blender)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from generator import shapes
+from generator.config import validate
+from generator.recipe import sample_scene_recipe
+from generator.templates import all_templates, build_collision_parts, build_mesh, sample_dimensions
+
+
+@pytest.mark.parametrize("template", all_templates(), ids=lambda t: t.name)
+def test_template_meshes_are_closed_centred_and_sized(template):
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        dims = sample_dimensions(template, rng)
+        mesh = build_mesh(template.name, dims)
+        assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+        # origin at the centre of mass (an independent estimate: trimesh's own mass properties)
+        assert np.linalg.norm(mesh.center_mass) < 1e-6
+        extent = mesh.extents.max()
+        assert 0.02 < extent < 0.3  # realistic household object sizes, metres
+        for part in build_collision_parts(template.name, dims):
+            assert part.is_convex
+            # every convex piece hugs the surface: its points lie within 3 mm of the visual mesh
+            distance = np.abs(trimesh.proximity.signed_distance(mesh, part.vertices))
+            assert distance.max() < 3e-3
+
+
+def test_at_least_six_classes_with_unique_ids():
+    templates = all_templates()
+    assert len(templates) >= 6
+    assert len({t.category_id for t in templates}) == len(templates)
+
+
+def test_bin_is_a_closed_container_with_the_requested_footprint():
+    length, width, height, wall, floor, draft = 0.6, 0.4, 0.175, 0.006, 0.006, 2.0
+    mesh = shapes.bin_mesh(length, width, height, wall, floor, draft, 0.03)
+    assert mesh.is_watertight and mesh.is_volume
+    assert np.allclose(mesh.bounds, [[-length / 2, -width / 2, 0], [length / 2, width / 2, height]])
+    hx, hy = shapes.bin_inner_floor_half_extents(length, width, height, wall, floor, draft)
+    # a ray straight down inside the floor footprint hits the floor top first
+    hits, _, _ = mesh.ray.intersects_location([[0.9 * hx, 0.5 * hy, 1.0]], [[0, 0, -1]])
+    assert np.isclose(hits[:, 2].max(), floor)
+    # just outside the inner floor, the ray hits the drafted inner wall above the floor
+    hits, _, _ = mesh.ray.intersects_location([[hx + 0.002, 0.0, 1.0]], [[0, 0, -1]])
+    assert hits[:, 2].max() > floor + 1e-3
+
+
+def test_recipe_is_deterministic_and_independent_of_scene_count():
+    few = validate({"dataset": {"scenes": 2, "seed": 11}}, "inline")
+    many = validate({"dataset": {"scenes": 50, "seed": 11}}, "inline")
+    a, b = sample_scene_recipe(few, 1).to_dict(), sample_scene_recipe(many, 1).to_dict()
+    assert a == b
+    assert sample_scene_recipe(few, 0).to_dict() != a
+    other_seed = validate({"dataset": {"scenes": 2, "seed": 12}}, "inline")
+    assert sample_scene_recipe(other_seed, 1).to_dict() != a
+
+
+def test_spawn_poses_do_not_interpenetrate_and_count_follows_config():
+    config = validate({"objects": {"count": [20, 20], "waves": 2}}, "inline")
+    recipe = sample_scene_recipe(config, 0)
+    assert len(recipe.objects) == 20
+    assert {o.wave for o in recipe.objects} == {0, 1}
+    for wave in (0, 1):
+        members = [o for o in recipe.objects if o.wave == wave]
+        meshes = []
+        for o in members:
+            m = o.mesh()
+            m.apply_transform(trimesh.transformations.quaternion_matrix(o.spawn_quaternion))
+            m.apply_translation(o.spawn_offset)
+            meshes.append(m)
+        for i in range(len(meshes)):
+            for j in range(i + 1, len(meshes)):
+                inside = meshes[j].contains(meshes[i].vertices)
+                assert not inside.any(), (members[i].instance_id, members[j].instance_id)
+
+
+def test_views_look_at_the_bin_from_the_configured_cap():
+    config = validate({"dataset": {"views_per_scene": 8}, "camera": {"elevation_deg": [60, 80],
+                                                                       "distance_m": [1.0, 1.2]}}, "inline")
+    for view in sample_scene_recipe(config, 0).views:
+        T = view.T_world_from_cam
+        position, forward = T[:3, 3], T[:3, 2]
+        assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9)
+        assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
+        to_bin = -position / np.linalg.norm(position)
+        assert forward @ to_bin > 0.99
+        elevation = np.degrees(np.arcsin((position[2] - 0.05) / np.linalg.norm(position - [0, 0, 0.05])))
+        assert 57 < elevation < 83
+        assert 0.95 < np.linalg.norm(position - [0, 0, 0.05]) < 1.25
