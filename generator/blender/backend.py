@@ -91,7 +91,7 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
     """Render the recipe's views one by one (persistent data keeps the scene between them)."""
     with compat.silenced_output():
         render.configure_cycles(scene, config.render, seed=recipe.scene_id)
-    camera = render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
+    camera = scene.camera or render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
     for view in recipe.views:
         yield render.render_view(scene, camera, view, scratch_dir)
 

@@ -27,6 +27,12 @@ def set_multilayer_exr_output(image_settings) -> None:
     image_settings.exr_codec = "NONE"  # a scratch file read back at once: skip compression
 
 
+def ensure_node_tree(idblock) -> None:
+    """Materials and worlds always have node trees from 5.0 on (``use_nodes`` is deprecated)."""
+    if BLENDER_VERSION < (5, 0, 0):
+        idblock.use_nodes = True
+
+
 def reset_to_empty_scene() -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
 

@@ -27,7 +27,7 @@ def mesh_object(name: str, vertices: np.ndarray, faces: np.ndarray, pass_index: 
 
 def _principled(name: str, base_color, roughness: float, metallic: float):
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
+    compat.ensure_node_tree(mat)
     bsdf = mat.node_tree.nodes["Principled BSDF"]
     bsdf.inputs["Base Color"].default_value = (*base_color, 1.0)
     bsdf.inputs["Roughness"].default_value = roughness
@@ -112,7 +112,7 @@ def build_lighting(lighting: Lighting) -> None:
 
     world = bpy.data.worlds.new("world")
     bpy.context.scene.world = world
-    world.use_nodes = True
+    compat.ensure_node_tree(world)
     nodes, links = world.node_tree.nodes, world.node_tree.links
     background = nodes["Background"]
     background.inputs["Strength"].default_value = lighting.hdri_strength

@@ -1,0 +1,143 @@
+"""Benchmark: one fixed 640x480 scene, 20 objects, 4 views; prints one JSON line.
+
+Stages (seconds): startup, scene build, physics, render per view, labels per view, writing per
+view; peak RSS; PSNR of each view against a high-sample reference of the same view (16x the
+default samples, adaptive sampling off, cached in bench/.cache). ``--sweep`` adds the
+time-vs-PSNR curve over render settings that was used to choose the defaults.
+
+    .venv/bin/python bench/bench_generate.py [--sweep] [--out bench/results/latest.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+START = time.perf_counter()
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from generator.config import validate  # noqa: E402
+
+BENCH_CONFIG = {
+    "dataset": {"scenes": 1, "views_per_scene": 4, "seed": 2024},
+    "camera": {"width": 640, "height": 480},
+    "objects": {"count": [20, 20]},
+    "lighting": {"area_lights": [1, 1], "hdri": ["interior"]},
+}
+SWEEP = [
+    {"samples": 1, "denoiser": "none"},
+    {"samples": 1},
+    {"samples": 2},
+    {"samples": 4},
+    {"samples": 8},
+    {"samples": 16},
+    {"samples": 4, "denoise_quality": "balanced"},
+    {"samples": 8, "denoise_quality": "balanced"},
+    {"samples": 8, "denoise_prefilter": "fast"},
+    {"samples": 8, "light_tree": True},
+    {"samples": 8, "denoiser": "none"},
+]
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255.0 ** 2 / mse))
+
+
+def with_render(config_dict: dict, render: dict):
+    merged = json.loads(json.dumps(config_dict))
+    merged.setdefault("render", {}).update(render)
+    return validate(merged, "bench")
+
+
+def reference_images(scene, recipe, config, cache_dir: Path, blender_version: str) -> list[np.ndarray]:
+    from generator.blender import backend
+
+    samples = 16 * config.render.samples
+    key = hashlib.sha256(json.dumps([BENCH_CONFIG, samples, blender_version], sort_keys=True).encode()).hexdigest()[:16]
+    path = cache_dir / f"reference_{key}.npz"
+    if path.is_file():
+        return list(np.load(path)["rgb"])
+    ref_config = with_render(BENCH_CONFIG, {"samples": samples, "adaptive_threshold": 0.0})
+    with tempfile.TemporaryDirectory() as scratch:
+        images = [v.rgb for v in backend.render_views(scene, recipe, ref_config, scratch)]
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, rgb=np.stack(images))
+    return images
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sweep", action="store_true", help="also measure the time-vs-PSNR curve")
+    parser.add_argument("--out", type=Path, help="also write the JSON here")
+    args = parser.parse_args()
+
+    from generator import pipeline
+    from generator.writers.images import read_rgb_png
+
+    config = validate(BENCH_CONFIG, "bench")
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = pipeline.generate(config, Path(tmp) / "dataset")
+        times = summary.times
+        manifest = json.loads((Path(tmp) / "dataset" / "manifest.json").read_text())
+        rendered = [read_rgb_png(p) for p in sorted((Path(tmp) / "dataset" / "scenes").glob("*/rgb_*.png"))]
+
+    from generator.blender import backend
+    from generator.recipe import sample_scene_recipe
+
+    recipe = sample_scene_recipe(config, 0)
+    scene, _, _ = backend.build_and_drop(recipe, config)
+    reference = reference_images(scene, recipe, config, REPO / "bench" / ".cache", manifest["blender_version"])
+    views = times.views
+    result = {
+        "bench": "generate_640x480_20obj_4views",
+        "blender_version": manifest["blender_version"],
+        "render_settings": config.render.model_dump(mode="json"),
+        "startup_s": round(times.startup, 3),
+        "scene_build_s": round(times.scene_build, 3),
+        "physics_s": round(times.physics, 3),
+        "render_s_per_view": [round(t, 3) for t in times.render_per_view],
+        "labels_s_per_view": [round(t, 4) for t in times.labels_per_view],
+        "writing_s_per_view": round((times.writing) / views, 4),
+        "labels_and_writing_share_of_render": round((times.labels + times.writing) / times.render, 4),
+        "psnr_db": [round(psnr(a, b), 2) for a, b in zip(rendered, reference)],
+        "reference_samples": 16 * config.render.samples,
+        "objects_kept": len(recipe.objects) - summary.removed_objects,
+        "total_s": round(time.perf_counter() - START, 2),
+    }
+    result["psnr_mean_db"] = round(float(np.mean(result["psnr_db"])), 2)
+    result["render_mean_s_per_view"] = round(float(np.mean(times.render_per_view)), 3)
+
+    if args.sweep:
+        curve = []
+        with tempfile.TemporaryDirectory() as scratch:
+            for setting in SWEEP:
+                views_out = list(backend.render_views(scene, recipe, with_render(BENCH_CONFIG, setting), scratch))
+                # the first view after a settings change pays a re-sync; report the mean of the rest too
+                curve.append({
+                    "setting": setting,
+                    "s_per_view": round(float(np.mean([v.render_seconds for v in views_out])), 3),
+                    "s_per_view_excl_first": round(float(np.mean([v.render_seconds for v in views_out[1:]])), 3),
+                    "psnr_db": round(float(np.mean([psnr(v.rgb, r) for v, r in zip(views_out, reference)])), 2),
+                })
+        result["sweep"] = curve
+    result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+    line = json.dumps(result, sort_keys=True)
+    print(line)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(line + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
