@@ -63,11 +63,14 @@ def reference_images(scene, recipe, config, cache_dir: Path, blender_version: st
     from generator.blender import backend
 
     samples = 16 * config.render.samples
-    key = hashlib.sha256(json.dumps([BENCH_CONFIG, samples, blender_version], sort_keys=True).encode()).hexdigest()[:16]
+    ref_config = with_render(BENCH_CONFIG, {"samples": samples, "adaptive_threshold": 0.0})
+    # The scene's look depends on the Blender-side code too: any change there renders a new reference.
+    sources = b"".join(p.read_bytes() for p in sorted((REPO / "generator" / "blender").glob("*.py")))
+    key = hashlib.sha256(json.dumps([ref_config.to_dict(), blender_version], sort_keys=True).encode()
+                         + sources).hexdigest()[:16]
     path = cache_dir / f"reference_{key}.npz"
     if path.is_file():
         return list(np.load(path)["rgb"])
-    ref_config = with_render(BENCH_CONFIG, {"samples": samples, "adaptive_threshold": 0.0})
     with tempfile.TemporaryDirectory() as scratch:
         images = [v.rgb for v in backend.render_views(scene, recipe, ref_config, scratch)]
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -78,6 +81,7 @@ def reference_images(scene, recipe, config, cache_dir: Path, blender_version: st
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sweep", action="store_true", help="also measure the time-vs-PSNR curve")
+    parser.add_argument("--settings", type=json.loads, help="JSON list of render overrides to sweep instead")
     parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args()
 
@@ -117,10 +121,10 @@ def main() -> None:
     result["psnr_mean_db"] = round(float(np.mean(result["psnr_db"])), 2)
     result["render_mean_s_per_view"] = round(float(np.mean(times.render_per_view)), 3)
 
-    if args.sweep:
+    if args.sweep or args.settings:
         curve = []
         with tempfile.TemporaryDirectory() as scratch:
-            for setting in SWEEP:
+            for setting in args.settings or SWEEP:
                 views_out = list(backend.render_views(scene, recipe, with_render(BENCH_CONFIG, setting), scratch))
                 # the first view after a settings change pays a re-sync; report the mean of the rest too
                 curve.append({

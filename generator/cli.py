@@ -11,6 +11,10 @@ from generator.records import SceneError
 from generator.writers.layout import OutputError
 
 
+class UsageError(ValueError):
+    """Bad files or arguments given to a command."""
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="binsynth", description="Synthetic bin-picking datasets from Blender.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -26,8 +30,55 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--overwrite", action="store_true", help="replace an existing binsynth dataset in --out")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    preview = sub.add_parser("preview", help="overlay PNGs of the labels per view, and a contact sheet")
+    preview.add_argument("dataset", type=Path, help="a generated dataset directory")
+    preview.add_argument("--out", type=Path, help="where to write (default: DATASET/previews)")
+
+    ev = sub.add_parser("evaluate", help="COCO AP/AR per difficulty and layer, layout-weighted score")
+    ev.add_argument("--gt", required=True, type=Path, help="a dataset's annotations.json")
+    ev.add_argument("--pred", required=True, type=Path, help="predictions in the COCO results format")
+    ev.add_argument("--iou-type", choices=("segm", "bbox"), default="segm")
+    ev.add_argument("--out", type=Path, help="also write the figures as JSON here")
+
     sub.add_parser("config-docs", help="print every config field with its default and meaning")
     return parser
+
+
+def _read_json(path: Path, what: str):
+    import json
+
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UsageError(f"{what} {path} not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{what} {path} is not valid JSON ({exc})") from None
+
+
+def _preview(args) -> int:
+    from generator.writers.preview import write_previews
+
+    coco = _read_json(args.dataset / "annotations.json", "annotations")
+    out = args.out or args.dataset / "previews"
+    written = write_previews(args.dataset, coco, out)
+    print(f"wrote {len(written)} preview images to {out}")
+    return 0
+
+
+def _evaluate(args) -> int:
+    from generator.evaluate.metrics import EvaluationError, evaluate, format_table
+    from generator.writers import atomic
+
+    gt = _read_json(args.gt, "ground truth")
+    predictions = _read_json(args.pred, "predictions")
+    try:
+        result = evaluate(gt, predictions, args.iou_type)
+    except EvaluationError as exc:
+        raise UsageError(f"{args.pred}: {exc}") from None
+    print(format_table(result))
+    if args.out:
+        atomic.write_json(args.out, result)
+    return 0
 
 
 def _generate(args) -> int:
@@ -43,13 +94,20 @@ def _generate(args) -> int:
     from generator import pipeline
 
     total = config.dataset.scenes * config.dataset.views_per_scene
-    with tqdm(total=total, unit="view", desc="binsynth", disable=args.quiet, file=sys.stderr,
-              dynamic_ncols=True) as bar:
-        def on_view(scene_id: int, view_id: int) -> None:
-            bar.set_postfix_str(f"scene {scene_id + 1}/{config.dataset.scenes} view {view_id + 1}")
-            bar.update(1)
+    bars = []  # created at the first finished view, so a refused output directory prints no bar
 
+    def on_view(scene_id: int, view_id: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=total, unit="view", desc="binsynth", disable=args.quiet, file=sys.stderr,
+                             dynamic_ncols=True))
+        bars[0].set_postfix_str(f"scene {scene_id + 1}/{config.dataset.scenes} view {view_id + 1}")
+        bars[0].update(1)
+
+    try:
         summary = pipeline.generate(config, args.out, overwrite=args.overwrite, on_view=on_view)
+    finally:
+        for bar in bars:
+            bar.close()
     print(f"wrote {summary.scenes} scenes, {summary.images} images, {summary.annotations} annotations "
           f"to {summary.out_dir} ({summary.removed_objects} objects left the bin and were removed)")
     return 0
@@ -60,12 +118,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "generate":
             return _generate(args)
+        if args.command == "preview":
+            return _preview(args)
+        if args.command == "evaluate":
+            return _evaluate(args)
         print(describe_defaults())
         return 0
     except ConfigError as exc:
         print(f"binsynth: config error: {exc}", file=sys.stderr)
         return 2
-    except (OutputError, SceneError) as exc:
+    except (OutputError, SceneError, UsageError) as exc:
         print(f"binsynth: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

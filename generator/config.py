@@ -113,6 +113,11 @@ class ObjectsConfig(Section):
     )
     waves: int = Field(1, ge=1, le=10, description="drop the objects in this many successive waves")
     spawn_gap_m: float = Field(0.03, ge=0, description="clearance above the rim (or pile) where spawning starts")
+    difficulty_mix: dict[int, float] | None = Field(
+        None, description="target share of scenes per difficulty level 1-5 (e.g. {1: 0.2, ..., 5: 0.2}); when set, "
+                          "each scene's object count, duplicates and drop height are steered to its target level "
+                          "and `count` is ignored",
+    )
 
     @model_validator(mode="after")
     def _known_classes(self):
@@ -128,6 +133,11 @@ class ObjectsConfig(Section):
                 raise ValueError(f"weight of {name!r} must be >= 0")
         if sum(self.classes.values()) <= 0:
             raise ValueError("class weights must not all be zero")
+        if self.difficulty_mix is not None:
+            if not self.difficulty_mix or set(self.difficulty_mix) - {1, 2, 3, 4, 5}:
+                raise ValueError("difficulty_mix keys must be difficulty levels 1 to 5")
+            if any(v < 0 for v in self.difficulty_mix.values()) or sum(self.difficulty_mix.values()) <= 0:
+                raise ValueError("difficulty_mix shares must be >= 0 and not all zero")
         return self
 
 
@@ -168,18 +178,27 @@ class LightingConfig(Section):
 
 
 class RenderConfig(Section):
-    samples: int = Field(8, ge=1, le=65536, description="Cycles samples per pixel (maximum with adaptive sampling)")
+    samples: int = Field(10, ge=1, le=65536, description="Cycles samples per pixel (maximum with adaptive sampling)")
     adaptive_threshold: float = Field(0.0, ge=0, le=1, description="adaptive sampling noise threshold; 0 = off")
     denoiser: Literal["openimagedenoise", "none"] = Field("openimagedenoise", description="denoiser")
     denoise_guides: Literal["none", "albedo", "albedo_normal"] = Field(
         "albedo_normal", description="guide passes given to the denoiser"
     )
     denoise_quality: Literal["high", "balanced", "fast"] = Field("high", description="OpenImageDenoise quality")
-    denoise_prefilter: Literal["none", "fast", "accurate"] = Field("accurate", description="guide prefiltering")
+    denoise_prefilter: Literal["none", "fast", "accurate"] = Field("fast", description="guide prefiltering")
     max_bounces: int = Field(8, ge=0, le=1024, description="total light path bounces")
+    clamp_indirect: float = Field(10.0, ge=0, description="clamp indirect light samples (fireflies); 0 = off")
+    caustics: bool = Field(True, description="reflective and refractive caustics")
     light_tree: bool = Field(False, description="Cycles light tree (costs time with few lights)")
     tile_size: int = Field(2048, ge=8, le=8192, description="render tile size in pixels")
     threads: int = Field(0, ge=0, le=1024, description="CPU threads; 0 = all cores")
+
+
+class LabelsConfig(Section):
+    relation_min_pixels: int = Field(20, ge=1, description="pixels of U_b seen as a needed for the edge a -> b")
+    fragment_min_pixels: int = Field(20, ge=1, description="a visible piece counts as a fragment from this size")
+    fragment_min_fraction: float = Field(0.05, ge=0, le=1, description="... and from this share of |V|")
+    level1_layer_limit: int = Field(2, ge=1, le=4, description="difficulty 1 needs every layer below this")
 
 
 class Config(Section):
@@ -190,6 +209,7 @@ class Config(Section):
     physics: PhysicsConfig = PhysicsConfig()
     lighting: LightingConfig = LightingConfig()
     render: RenderConfig = RenderConfig()
+    labels: LabelsConfig = LabelsConfig()
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")

@@ -20,10 +20,13 @@ import yaml
 
 import generator
 from generator.config import Config
-from generator.labels.instances import visible_instances
+from generator.labels.annotate import ViewLabels, label_view
+from generator.labels.gravity import GravityLayout, gravity_layout
+from generator.labels.masks import view_masks
+from generator.labels.raster import finely_tessellated
 from generator.recipe import SceneRecipe, sample_scene_recipe
 from generator.records import PhysicsResult, RenderedView
-from generator.writers import atomic, coco, images, layout
+from generator.writers import atomic, coco, images, layout, order
 
 
 @dataclass
@@ -57,7 +60,21 @@ def _pose_record(pose) -> list:
     return [[round(float(v), 9) for v in row] for row in pose]
 
 
-def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, image_records: list, annotation_records: list) -> dict:
+def _gravity_record(gravity: GravityLayout) -> dict:
+    return {"objects": order.order_objects(gravity.instance_ids, gravity.occlusion, gravity.layers, gravity.edges)}
+
+
+def _order_record(recipe: SceneRecipe, view_id: int, labels: ViewLabels) -> dict:
+    image = coco.image_id(recipe.scene_id, view_id)
+    ids = [o.visible.instance_id for o in labels.objects]
+    extra = [{"annotation_id": coco.annotation_id(image, i)} for i in ids]
+    return {"scene_id": recipe.scene_id, "view_id": view_id, "image_id": image, "difficulty": labels.difficulty,
+            "objects": order.order_objects(ids, [o.occlusion for o in labels.objects],
+                                           [o.layer for o in labels.objects], labels.edges, extra)}
+
+
+def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityLayout, image_records: list,
+                  annotation_records: list) -> dict:
     return {
         "scene_id": recipe.scene_id,
         "recipe": recipe.to_dict(),
@@ -68,19 +85,34 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, image_records: li
         ],
         "removed": [asdict(r) for r in physics.removed],
         "physics": {"waves": physics.waves},
+        "gravity_layout": _gravity_record(gravity),
         "images": image_records,
         "annotations": annotation_records,
     }
 
 
-def _write_view(scene_dir: Path, recipe: SceneRecipe, rendered: RenderedView, config: Config,
+def _world_meshes(recipe: SceneRecipe, physics: PhysicsResult) -> dict:
+    """The kept objects' meshes at their final poses, keyed by instance_id."""
+    meshes = {}
+    for inst in recipe.objects:
+        if inst.instance_id in physics.poses:
+            mesh = inst.mesh()
+            mesh.apply_transform(physics.poses[inst.instance_id])
+            meshes[inst.instance_id] = mesh
+    return meshes
+
+
+def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered: RenderedView, config: Config,
                 times: StageTimes) -> tuple[dict, list]:
     view = recipe.views[rendered.view_id]
     start = time.perf_counter()
-    visible = visible_instances(rendered.instance_map, config.dataset.min_visible_pixels)
+    meshes, bin_mesh = geometry
+    masks = view_masks(rendered.instance_map, meshes, bin_mesh, view.intrinsics.K, view.T_cam_from_world)
+    labels = label_view(rendered.instance_map, masks, {i.instance_id: i.category_id for i in recipe.objects},
+                        config.dataset.min_visible_pixels, config.labels)
     files = layout.view_files(recipe.scene_id, view.view_id)
-    image = coco.image_record(recipe, view, files)
-    annotations = coco.annotation_records(recipe, view, visible)
+    image = coco.image_record(recipe, view, files, labels)
+    annotations = coco.annotation_records(recipe, view, labels)
     labels_s = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -88,6 +120,7 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, rendered: RenderedView, co
     images.write_rgb_png(scene_dir / Path(files["rgb"]).name, rendered.rgb)
     images.write_depth_exr(scene_dir / Path(files["depth"]).name, rendered.depth)
     images.write_instance_png(scene_dir / Path(files["instance"]).name, rendered.instance_map)
+    atomic.write_json(scene_dir / Path(files["order"]).name, _order_record(recipe, view.view_id, labels))
     writing_s = time.perf_counter() - start
 
     times.render += rendered.render_seconds
@@ -114,7 +147,7 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False,
     from generator.blender import backend  # imports bpy: only once the inputs are known to be good
 
     times.startup = time.perf_counter() - start
-    all_images, all_annotations, removed = [], [], 0
+    all_images, all_annotations, removed, targets = [], [], 0, []
     scenes_root = out_dir / layout.SCENES
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
         for scene_id in range(config.dataset.scenes):
@@ -128,8 +161,15 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False,
             times.scene_build += build_s
             times.physics += physics.seconds
             image_records, annotation_records = [], []
+            meshes = _world_meshes(recipe, physics)
+            geometry = (meshes, finely_tessellated(recipe.bin.mesh()))
+            start = time.perf_counter()
+            b = recipe.bin
+            gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,
+                                     b.outer_width_m / 2 - b.wall_thickness_m, config.labels)
+            times.labels += time.perf_counter() - start
             for rendered in backend.render_views(scene, recipe, config, scratch):
-                image, annotations = _write_view(partial, recipe, rendered, config, times)
+                image, annotations = _write_view(partial, recipe, geometry, rendered, config, times)
                 image_records.append(image)
                 annotation_records += annotations
                 if on_view:
@@ -137,20 +177,23 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False,
 
             start = time.perf_counter()
             atomic.write_json(partial / layout.SCENE_RECORD,
-                              _scene_record(recipe, physics, image_records, annotation_records))
+                              _scene_record(recipe, physics, gravity, image_records, annotation_records))
             partial.rename(final_dir)
             times.writing += time.perf_counter() - start
             times.scenes += 1
             all_images += image_records
             all_annotations += annotation_records
             removed += len(physics.removed)
+            targets.append(recipe.target_difficulty)
 
     start = time.perf_counter()
     info = {"description": "binsynth synthetic bin-picking dataset", "version": generator.__version__,
             "seed": config.dataset.seed}
     atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(all_images, all_annotations, info))
     times.writing += time.perf_counter() - start
-    atomic.write_json(out_dir / layout.MANIFEST, _manifest(config, backend.blender_version(), times, removed))
+    manifest = _manifest(config, backend.blender_version(), times, removed)
+    manifest["difficulty"] = _difficulty_report(config, targets, [im["difficulty"] for im in all_images])
+    atomic.write_json(out_dir / layout.MANIFEST, manifest)
     return GenerationSummary(out_dir, times.scenes, len(all_images), len(all_annotations), removed, times)
 
 
@@ -167,6 +210,23 @@ def _manifest(config: Config, blender_version: str, times: StageTimes, removed: 
         "timings_s": {k: round(v, 4) for k, v in asdict(times).items() if isinstance(v, float)},
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
+
+
+def _difficulty_report(config: Config, targets: list, achieved: list[int]) -> dict:
+    """The mix asked for (if any), the scenes steered to each level, and the views' achieved levels."""
+    def shares(values) -> dict:
+        counts = {level: values.count(level) for level in range(1, 6)}
+        total = max(1, len(values))
+        return {str(level): round(n / total, 4) for level, n in counts.items()}
+
+    mix = config.objects.difficulty_mix
+    report = {"achieved_views": {str(level): achieved.count(level) for level in range(1, 6)},
+              "achieved_share": shares(achieved)}
+    if mix:
+        total = sum(mix.values())
+        report["target_share"] = {str(level): round(mix.get(level, 0.0) / total, 4) for level in range(1, 6)}
+        report["scenes_steered"] = {str(level): targets.count(level) for level in range(1, 6)}
+    return report
 
 
 def load_annotations(out_dir: Path) -> dict:

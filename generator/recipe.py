@@ -91,6 +91,7 @@ class View:
 class SceneRecipe:
     scene_id: int
     seed: int
+    target_difficulty: int | None
     bin: BinParams
     table_color: tuple[float, float, float]
     objects: list[ObjectInstance]
@@ -150,15 +151,55 @@ def _spawn_offsets(radii: list[float], half_x: float, half_y: float, gap: float,
     return offsets  # type: ignore[return-value]
 
 
+# Difficulty steering (SPEC 4): per target level, the object count range, whether a class must
+# repeat (levels 4-5) or every class be unique (1-3), and a factor on the spawn gap (drop height).
+LEVEL_STEERING = {
+    1: ((1, 2), False, 0.3),
+    2: ((2, 4), False, 1.0),
+    3: ((4, 6), False, 3.0),
+    4: ((3, 5), True, 1.0),
+    5: ((10, 16), True, 3.0),
+}
+
+
+def target_level(mix: dict[int, float], scene_id: int) -> int:
+    """Deterministic largest-remainder schedule: the first n scenes follow the mix as closely as possible."""
+    levels = sorted(mix)
+    total = sum(mix.values())
+    assigned = {level: 0 for level in levels}
+    chosen = levels[0]
+    for k in range(scene_id + 1):
+        chosen = max(levels, key=lambda lv: (mix[lv] / total * (k + 1) - assigned[lv], -lv))
+        assigned[chosen] += 1
+    return chosen
+
+
+def _choose_classes(config: Config, rng: np.random.Generator, target: int | None) -> list[str]:
+    names = sorted(n for n, w in config.objects.classes.items() if w > 0)
+    weights = np.array([config.objects.classes[n] for n in names], dtype=float)
+    p = weights / weights.sum()
+    if target is None:
+        count = int(rng.integers(config.objects.count[0], config.objects.count[1] + 1))
+        return [names[i] for i in rng.choice(len(names), size=count, p=p)]
+    (low, high), duplicates, _ = LEVEL_STEERING[target]
+    if not duplicates:
+        count = min(int(rng.integers(low, high + 1)), len(names))
+        return [names[i] for i in rng.choice(len(names), size=count, replace=False, p=p)]
+    count = int(rng.integers(max(low, 2), high + 1))
+    repeated = names[int(rng.choice(len(names), p=p))]
+    return [repeated, repeated] + [names[i] for i in rng.choice(len(names), size=count - 2, p=p)]
+
+
 def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
     rng = np.random.default_rng([config.dataset.seed, scene_id])
     bin_params = BinParams(**config.bin.model_dump())
     half_x, half_y = bin_params.inner_floor_half_extents()
 
-    names = sorted(config.objects.classes)
-    weights = np.array([config.objects.classes[n] for n in names], dtype=float)
-    count = int(rng.integers(config.objects.count[0], config.objects.count[1] + 1))
-    chosen = [names[i] for i in rng.choice(len(names), size=count, p=weights / weights.sum())]
+    mix = config.objects.difficulty_mix
+    target = target_level(mix, scene_id) if mix else None
+    chosen = _choose_classes(config, rng, target)
+    count = len(chosen)
+    spawn_gap = config.objects.spawn_gap_m * (LEVEL_STEERING[target][2] if target else 1.0)
     waves = _split_waves(count, config.objects.waves)
 
     drafts = []
@@ -172,8 +213,7 @@ def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
     offsets: list = [None] * count
     for wave in sorted(set(waves)):
         members = [i for i in range(count) if waves[i] == wave]
-        for i, off in zip(members, _spawn_offsets([radii[i] for i in members], half_x, half_y,
-                                                  config.objects.spawn_gap_m, rng)):
+        for i, off in zip(members, _spawn_offsets([radii[i] for i in members], half_x, half_y, spawn_gap, rng)):
             offsets[i] = off
 
     objects = [
@@ -208,9 +248,9 @@ def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
     floor_target = np.array([0.0, 0.0, bin_params.floor_thickness_m + 0.04])
     views = []
     for view_id in range(config.dataset.views_per_scene):
-        target = floor_target + rng.uniform(-cam.look_at_jitter_m, cam.look_at_jitter_m, 3)
-        position = spherical_cap_position(target, rng.uniform(*cam.elevation_deg), rng.uniform(*cam.azimuth_deg),
+        look_at_point = floor_target + rng.uniform(-cam.look_at_jitter_m, cam.look_at_jitter_m, 3)
+        position = spherical_cap_position(look_at_point, rng.uniform(*cam.elevation_deg), rng.uniform(*cam.azimuth_deg),
                                           rng.uniform(*cam.distance_m))
-        views.append(View(view_id, intrinsics, look_at(position, target)))
+        views.append(View(view_id, intrinsics, look_at(position, look_at_point)))
 
-    return SceneRecipe(scene_id, config.dataset.seed, bin_params, table_color, objects, lighting, views)
+    return SceneRecipe(scene_id, config.dataset.seed, target, bin_params, table_color, objects, lighting, views)

@@ -16,7 +16,8 @@ objects:
   count: [8, 14]
   classes: {box: 1, can: 1, bottle: 1, mug: 1, bowl: 1, fruit: 1}
 render:
-  samples: 8
+  samples: 10
+  denoise_prefilter: fast
   denoiser: openimagedenoise
   denoise_guides: albedo_normal
   light_tree: false

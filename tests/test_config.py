@@ -65,8 +65,9 @@ def test_every_field_has_a_documented_default():
     for line in text.splitlines():
         if not line.rstrip().endswith(":"):
             assert "#" in line and not line.endswith("# None"), line
-    assert "samples: 8" in text
-    assert Config().dataset.scenes >= 1
+    defaults = Config()
+    assert f"  samples: {defaults.render.samples}  #" in text
+    assert f"  relation_min_pixels: {defaults.labels.relation_min_pixels}  #" in text
 
 
 def test_shipped_configs_validate():

@@ -169,3 +169,69 @@ def test_same_config_and_seed_give_identical_labels_across_processes(dataset, da
     for a, b in zip(sorted((dataset / "scenes").glob("*/instance_*.png")),
                     sorted((dataset_via_cli / "scenes").glob("*/instance_*.png"))):
         assert a.read_bytes() == b.read_bytes()
+
+
+def test_masks_nest_and_layout_labels_are_consistent(dataset):
+    coco = read_json(dataset / "annotations.json")
+    by_image = {}
+    for ann in coco["annotations"]:
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    for image in coco["images"]:
+        anns = sorted(by_image.get(image["id"], []), key=lambda a: a["id"])
+        assert image["annotation_ids"] == [a["id"] for a in anns]
+        assert 1 <= image["difficulty"] <= 5
+        meshes = world_meshes(scenes[image["scene_id"]])
+        K = np.array(image["camera"]["K"])
+        T_world_from_cam = np.linalg.inv(np.array(image["camera"]["T_cam_from_world"]))
+        for ann in anns:
+            visible = mask_utils.decode(ann["segmentation"]).astype(bool)
+            amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
+            assert not (visible & ~amodal).any()  # V ⊆ A
+            assert 0.0 <= ann["occlusion"] <= 1.0 and 0.0 < ann["visib_fract"] <= 1.0
+            assert ann["visib_fract"] == pytest.approx(visible.sum() / amodal.sum(), abs=1e-6)
+            assert ann["layer"] in (0, 1, 2, 3) and ann["complete"] == (ann["num_fragments"] <= 1)
+            # independent check of the amodal mask: rays through its pixels hit the object's mesh
+            ys, xs = np.nonzero(amodal)
+            dirs = np.linalg.inv(K) @ np.vstack([xs + 0.5, ys + 0.5, np.ones_like(xs)])
+            dirs = (T_world_from_cam[:3, :3] @ dirs).T
+            origins = np.repeat(T_world_from_cam[None, :3, 3], len(xs), axis=0)
+            hit = meshes[ann["instance_id"]].ray.intersects_any(origins, dirs)
+            assert hit.mean() > 0.97
+        # the relation matrix is antisymmetric and agrees with the edge list
+        matrix = np.array(image["relation_matrix"]).reshape(len(anns), len(anns))
+        assert np.array_equal(matrix, -matrix.T)
+        index = {a: i for i, a in enumerate(image["annotation_ids"])}
+        pairs = {(e["occluder"], e["occluded"]): e["pixels"] for e in image["occlusion_edges"]}
+        for (a, b), pixels in pairs.items():
+            expected = 1 if pixels >= pairs.get((b, a), 0) else -1
+            assert matrix[index[a], index[b]] == expected
+            assert image["occlusion_edges"] and pixels >= 20
+        for a, i in index.items():
+            for b, j in index.items():
+                if matrix[i, j] == 1:
+                    assert (a, b) in pairs
+        # an unoccluded object (no parent) is top layer with zero occlusion from objects
+        occluded = {b for _, b in pairs}
+        for ann in anns:
+            if ann["id"] not in occluded:
+                assert ann["layer"] == 0
+
+
+def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
+    from generator import pipeline
+    from generator.config import validate
+
+    config = validate({
+        "dataset": {"scenes": 1, "views_per_scene": 2, "seed": 5, "min_visible_pixels": 5},
+        "camera": {"width": 96, "height": 72, "elevation_deg": [85, 90]},
+        "objects": {"count": [1, 1], "classes": {"box": 1}},
+        "render": {"samples": 1, "denoiser": "none"},
+    }, "inline")
+    pipeline.generate(config, tmp_path / "ds")
+    coco = read_json(tmp_path / "ds" / "annotations.json")
+    assert len(coco["annotations"]) == 2
+    for ann, image in zip(coco["annotations"], coco["images"]):
+        assert ann["occlusion"] == 0.0 and ann["layer"] == 0 and ann["complete"]
+        assert image["occlusion_edges"] == [] and image["relation_matrix"] == [[0]]
+        assert image["difficulty"] == 1

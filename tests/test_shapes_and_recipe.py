@@ -92,3 +92,25 @@ def test_views_look_at_the_bin_from_the_configured_cap():
         elevation = np.degrees(np.arcsin((position[2] - 0.05) / np.linalg.norm(position - [0, 0, 0.05])))
         assert 57 < elevation < 83
         assert 0.95 < np.linalg.norm(position - [0, 0, 0.05]) < 1.25
+
+
+def test_difficulty_mix_schedules_levels_and_steers_counts_and_duplicates():
+    from generator.recipe import target_level
+
+    mix = {1: 1, 2: 1, 3: 1, 4: 1, 5: 1}
+    first_ten = [target_level(mix, i) for i in range(10)]
+    assert sorted(first_ten) == [1, 1, 2, 2, 3, 3, 4, 4, 5, 5]
+    assert [target_level({2: 3, 5: 1}, i) for i in range(8)].count(2) == 6
+    config = validate({"dataset": {"scenes": 10}, "objects": {"difficulty_mix": mix}}, "inline")
+    for scene_id in range(10):
+        recipe = sample_scene_recipe(config, scene_id)
+        classes = [o.template for o in recipe.objects]
+        assert recipe.target_difficulty == first_ten[scene_id]
+        if recipe.target_difficulty == 1:
+            assert len(classes) <= 2 and len(set(classes)) == len(classes)
+        elif recipe.target_difficulty in (2, 3):
+            assert len(set(classes)) == len(classes)
+        else:
+            assert len(set(classes)) < len(classes)
+    with pytest.raises(Exception, match="difficulty levels 1 to 5"):
+        validate({"objects": {"difficulty_mix": {6: 1.0}}}, "inline")

@@ -35,6 +35,9 @@ def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
         cycles.denoising_prefilter = cfg.denoise_prefilter.upper()
         cycles.denoising_quality = cfg.denoise_quality.upper()
     cycles.max_bounces = cfg.max_bounces
+    cycles.sample_clamp_indirect = cfg.clamp_indirect
+    cycles.caustics_reflective = cfg.caustics
+    cycles.caustics_refractive = cfg.caustics
     cycles.use_light_tree = cfg.light_tree
     cycles.use_auto_tile = True
     cycles.tile_size = cfg.tile_size

@@ -35,31 +35,27 @@ def _principled(name: str, base_color, roughness: float, metallic: float):
     return mat, bsdf
 
 
-def _add_noise_bump(mat, bsdf, scale: float, strength: float, color_variation: float = 0.0) -> None:
-    """Fine procedural relief (and optional colour variation), so flat plastic and tables look real."""
+def _add_colour_variation(mat, bsdf, scale: float, variation: float) -> None:
+    """Low-frequency procedural mottling, so a flat table does not look synthetic.
+
+    Sub-pixel relief (bump noise) was tried and dropped: at these resolutions it only adds noise
+    that few samples cannot resolve (it cost time and PSNR in the benchmark).
+    """
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    base = tuple(bsdf.inputs["Base Color"].default_value)
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].color = tuple(c * (1 - variation) for c in base[:3]) + (1.0,)
+    ramp.color_ramp.elements[1].color = tuple(min(1.0, c * (1 + variation)) for c in base[:3]) + (1.0,)
     noise = nodes.new("ShaderNodeTexNoise")
     noise.inputs["Scale"].default_value = scale
-    bump = nodes.new("ShaderNodeBump")
-    bump.inputs["Strength"].default_value = strength
-    links.new(noise.outputs["Fac"], bump.inputs["Height"])
-    links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
-    if color_variation > 0:
-        base = tuple(bsdf.inputs["Base Color"].default_value)
-        ramp = nodes.new("ShaderNodeValToRGB")
-        ramp.color_ramp.elements[0].color = tuple(c * (1 - color_variation) for c in base[:3]) + (1.0,)
-        ramp.color_ramp.elements[1].color = tuple(min(1.0, c * (1 + color_variation)) for c in base[:3]) + (1.0,)
-        coarse = nodes.new("ShaderNodeTexNoise")
-        coarse.inputs["Scale"].default_value = scale / 40
-        links.new(coarse.outputs["Fac"], ramp.inputs["Fac"])
-        links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+    links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
 
 
 def build_bin(recipe: SceneRecipe):
     mesh = recipe.bin.mesh()
     obj = mesh_object("bin", mesh.vertices, mesh.faces)
-    mat, bsdf = _principled("bin_polypropylene", recipe.bin.color, recipe.bin.roughness, 0.0)
-    _add_noise_bump(mat, bsdf, scale=300.0, strength=0.03)
+    mat, _ = _principled("bin_polypropylene", recipe.bin.color, recipe.bin.roughness, 0.0)
     obj.data.materials.append(mat)
     return obj
 
@@ -72,7 +68,7 @@ def build_table(recipe: SceneRecipe):
     # Bullet's BOX shape is centred on the object origin, so the origin must be the box centre.
     obj.location = (0.0, 0.0, -t / 2)
     mat, bsdf = _principled("table", recipe.table_color, 0.6, 0.0)
-    _add_noise_bump(mat, bsdf, scale=80.0, strength=0.05, color_variation=0.15)
+    _add_colour_variation(mat, bsdf, scale=2.0, variation=0.15)
     obj.data.materials.append(mat)
     return obj
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator.labels.instances import VisibleInstance
+from generator.labels.annotate import ViewLabels
 from generator.recipe import SceneRecipe, View
 from generator.templates import all_templates
 
@@ -25,8 +25,10 @@ def _matrix(m: np.ndarray) -> list:
     return [[round(float(v), 9) for v in row] for row in m]
 
 
-def image_record(recipe: SceneRecipe, view: View, files: dict[str, str]) -> dict:
+def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels: ViewLabels) -> dict:
     intr = view.intrinsics
+    img = image_id(recipe.scene_id, view.view_id)
+    ann_ids = [annotation_id(img, o.visible.instance_id) for o in labels.objects]
     return {
         "id": image_id(recipe.scene_id, view.view_id),
         "file_name": files["rgb"],
@@ -42,24 +44,40 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str]) -> dict
             "width": intr.width,
             "height": intr.height,
         },
+        "difficulty": labels.difficulty,
+        "annotation_ids": ann_ids,
+        "relation_matrix": labels.relation_matrix.tolist(),
+        "occlusion_edges": [
+            {"occluder": ann_ids[e.occluder], "occluded": ann_ids[e.occluded], "pixels": e.pixels,
+             "depth_diff": round(e.depth_diff, 6)}
+            for e in labels.edges
+        ],
     }
 
 
-def annotation_records(recipe: SceneRecipe, view: View, visible: list[VisibleInstance]) -> list[dict]:
+def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> list[dict]:
     category = {inst.instance_id: inst.category_id for inst in recipe.objects}
     img = image_id(recipe.scene_id, view.view_id)
     return [
         {
-            "id": annotation_id(img, v.instance_id),
+            "id": annotation_id(img, o.visible.instance_id),
             "image_id": img,
-            "category_id": category[v.instance_id],
-            "instance_id": v.instance_id,
-            "bbox": list(v.bbox),
-            "segmentation": v.rle,
-            "area": v.area,
+            "category_id": category[o.visible.instance_id],
+            "instance_id": o.visible.instance_id,
+            "bbox": list(o.visible.bbox),
+            "segmentation": o.visible.rle,
+            "area": o.visible.area,
             "iscrowd": 0,
+            "amodal_segmentation": o.amodal_rle,
+            "amodal_bbox": list(o.amodal_bbox),
+            "truncated": o.truncated,
+            "occlusion": o.occlusion,
+            "visib_fract": o.visib_fract,
+            "layer": o.layer,
+            "complete": o.complete,
+            "num_fragments": o.num_fragments,
         }
-        for v in visible
+        for o in labels.objects
     ]
 
 

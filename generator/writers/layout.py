@@ -29,6 +29,7 @@ def view_files(scene_id: int, view_id: int) -> dict[str, str]:
         "rgb": f"{base}/rgb_{view_id:03d}.png",
         "depth": f"{base}/depth_{view_id:03d}.exr",
         "instance": f"{base}/instance_{view_id:03d}.png",
+        "order": f"{base}/order_{view_id:03d}.json",
     }
 
 

@@ -1,0 +1,196 @@
+"""Metrics of SPEC 5 on top of pycocotools.
+
+- plain COCO AP/AR (pycocotools), overall, per difficulty level and per layer (the other layers'
+  ground truths are marked crowd, i.e. ignored: detecting them is neither a hit nor a false alarm);
+- the layout-weighted score: per view, sum of w_i v_i over top and secondary objects divided by
+  sum of w_i, w_i = 1 - occlusion, v_i = IoU of the greedily matched prediction (0 if none);
+- weighted COCO AP: true positives count (1 - occlusion) and layer-3 ground truths are ignored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+
+import numpy as np
+from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+from pycocotools.cocoeval import COCOeval
+
+MATCH_IOU = 0.5
+STAT_NAMES = ["AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large",
+              "AR1", "AR10", "AR100", "AR_small", "AR_medium", "AR_large"]
+
+
+class EvaluationError(ValueError):
+    """Predictions that cannot be evaluated against this ground truth."""
+
+
+def _quiet():
+    return contextlib.redirect_stdout(io.StringIO())
+
+
+def load_ground_truth(dataset: dict) -> COCO:
+    with _quiet():
+        gt = COCO()
+        gt.dataset = copy.deepcopy(dataset)
+        gt.createIndex()
+    return gt
+
+
+def check_predictions(gt: COCO, predictions, iou_type: str) -> None:
+    if not isinstance(predictions, list):
+        raise EvaluationError("predictions must be a JSON list in the COCO results format")
+    images, categories = set(gt.getImgIds()), set(gt.getCatIds())
+    field = "segmentation" if iou_type == "segm" else "bbox"
+    for k, p in enumerate(predictions):
+        if not isinstance(p, dict) or not {"image_id", "category_id", "score", field} <= set(p):
+            raise EvaluationError(f"prediction {k}: needs image_id, category_id, score and {field}")
+        if p["image_id"] not in images:
+            raise EvaluationError(f"prediction {k}: unknown image_id {p['image_id']}")
+        if p["category_id"] not in categories:
+            raise EvaluationError(f"prediction {k}: unknown category_id {p['category_id']}")
+
+
+def _coco_stats(gt: COCO, predictions: list, iou_type: str, image_ids=None) -> dict:
+    if not predictions:
+        return {name: 0.0 for name in STAT_NAMES}
+    with _quiet():
+        evaluator = COCOeval(gt, gt.loadRes(copy.deepcopy(predictions)), iou_type)
+        if image_ids is not None:
+            evaluator.params.imgIds = sorted(image_ids)
+        evaluator.evaluate()
+        evaluator.accumulate()
+        evaluator.summarize()
+    return {name: max(0.0, float(v)) for name, v in zip(STAT_NAMES, evaluator.stats)}
+
+
+def _with_ignored(dataset: dict, ignore) -> COCO:
+    """A copy of the ground truth in which annotations for which ``ignore(ann)`` holds are crowd."""
+    changed = copy.deepcopy(dataset)
+    for ann in changed["annotations"]:
+        if ignore(ann):
+            ann["iscrowd"] = 1
+    return load_ground_truth(changed)
+
+
+def _iou_matrix(dts: list, gts: list, iou_type: str) -> np.ndarray:
+    if not dts or not gts:
+        return np.zeros((len(dts), len(gts)))
+    field = "segmentation" if iou_type == "segm" else "bbox"
+    return np.asarray(mask_utils.iou([d[field] for d in dts], [g[field] for g in gts], [0] * len(gts)))
+
+
+def layout_weighted_score(dataset: dict, predictions: list, iou_type: str) -> dict:
+    """Mean over views with top/secondary objects of V_S (SPEC 5); never NaN."""
+    gts_by_image, dts_by_image = {}, {}
+    for ann in dataset["annotations"]:
+        gts_by_image.setdefault(ann["image_id"], []).append(ann)
+    for p in predictions:
+        dts_by_image.setdefault(p["image_id"], []).append(p)
+    view_scores = {}
+    for image in dataset["images"]:
+        gts = gts_by_image.get(image["id"], [])
+        scored = [g for g in gts if g["layer"] in (0, 1)]
+        if not scored:
+            continue
+        dts = sorted(dts_by_image.get(image["id"], []), key=lambda d: -d["score"])
+        ious = _iou_matrix(dts, gts, iou_type)
+        matched = {}
+        for k, d in enumerate(dts):
+            candidates = [(ious[k, j], j) for j, g in enumerate(gts)
+                          if j not in matched and g["category_id"] == d["category_id"] and ious[k, j] >= MATCH_IOU]
+            if candidates:
+                iou, j = max(candidates)
+                matched[j] = float(iou)
+        weights = np.array([1.0 - g["occlusion"] for g in scored])
+        values = np.array([matched.get(j, 0.0) for j, g in enumerate(gts) if g["layer"] in (0, 1)])
+        total = weights.sum()
+        view_scores[image["id"]] = float((weights * values).sum() / total) if total > 0 else float(values.mean())
+    score = float(np.mean(list(view_scores.values()))) if view_scores else 0.0
+    return {"score": score, "views": len(view_scores)}
+
+
+def weighted_ap(dataset: dict, predictions: list, iou_type: str) -> float:
+    """COCO-style AP (IoU 0.50:0.95, 101 recall points) where a hit on ground truth i counts 1 - p_i."""
+    if not predictions:
+        return 0.0
+    gt = _with_ignored(dataset, lambda a: a["layer"] == 3)
+    occlusion = {a["id"]: a["occlusion"] for a in dataset["annotations"]}
+    with _quiet():
+        evaluator = COCOeval(gt, gt.loadRes(copy.deepcopy(predictions)), iou_type)
+        evaluator.params.areaRng = [evaluator.params.areaRng[0]]
+        evaluator.params.areaRngLbl = ["all"]
+        evaluator.evaluate()
+    params = evaluator.params
+    recall_points = np.linspace(0, 1, 101)
+    per_threshold = []
+    for t in range(len(params.iouThrs)):
+        per_category = []
+        for cat in params.catIds:
+            records = [e for e in evaluator.evalImgs if e is not None and e["category_id"] == cat]
+            gt_weight = sum(1.0 - occlusion[g] for e in records
+                            for g, ignored in zip(e["gtIds"], e["gtIgnore"]) if not ignored)
+            if gt_weight <= 0:
+                continue
+            scores, gains, false = [], [], []
+            for e in records:
+                for d, score in enumerate(e["dtScores"]):
+                    if e["dtIgnore"][t, d]:
+                        continue
+                    match = int(e["dtMatches"][t, d])
+                    scores.append(score)
+                    gains.append(1.0 - occlusion[match] if match else 0.0)
+                    false.append(0.0 if match else 1.0)
+            order = np.argsort(-np.asarray(scores), kind="mergesort")
+            tp = np.cumsum(np.asarray(gains)[order]) if scores else np.zeros(0)
+            fp = np.cumsum(np.asarray(false)[order]) if scores else np.zeros(0)
+            recall = tp / gt_weight
+            precision = np.divide(tp, tp + fp, out=np.zeros_like(tp), where=(tp + fp) > 0)
+            precision = np.maximum.accumulate(precision[::-1])[::-1] if len(precision) else precision
+            sampled = [precision[np.searchsorted(recall, r, side="left")] if np.searchsorted(recall, r, side="left")
+                       < len(recall) else 0.0 for r in recall_points]
+            per_category.append(float(np.mean(sampled)))
+        if per_category:
+            per_threshold.append(float(np.mean(per_category)))
+    return float(np.mean(per_threshold)) if per_threshold else 0.0
+
+
+def evaluate(dataset: dict, predictions: list, iou_type: str = "segm") -> dict:
+    if iou_type not in ("segm", "bbox"):
+        raise EvaluationError(f"iou type must be segm or bbox, got {iou_type!r}")
+    gt = load_ground_truth(dataset)
+    check_predictions(gt, predictions, iou_type)
+    result = {"iou_type": iou_type, "predictions": len(predictions), "coco": _coco_stats(gt, predictions, iou_type)}
+    by_level = {}
+    for image in dataset["images"]:
+        by_level.setdefault(image.get("difficulty"), []).append(image["id"])
+    result["per_difficulty"] = {
+        str(level): {"images": len(ids), **_coco_stats(gt, predictions, iou_type, ids)}
+        for level, ids in sorted(by_level.items(), key=lambda kv: (kv[0] is None, kv[0])) if level is not None
+    }
+    result["per_layer"] = {}
+    for layer in sorted({a["layer"] for a in dataset["annotations"]}):
+        layer_gt = _with_ignored(dataset, lambda a, layer=layer: a["layer"] != layer)
+        stats = _coco_stats(layer_gt, predictions, iou_type)
+        result["per_layer"][str(layer)] = {"objects": sum(a["layer"] == layer for a in dataset["annotations"]),
+                                           **stats}
+    result["layout_weighted"] = layout_weighted_score(dataset, predictions, iou_type)
+    result["weighted_coco_ap"] = weighted_ap(dataset, predictions, iou_type)
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'split':<16}{'n':>7}{'AP':>8}{'AP50':>8}{'AR100':>8}"]
+    coco = result["coco"]
+    lines.append(f"{'all':<16}{result['predictions']:>7}{coco['AP']:>8.3f}{coco['AP50']:>8.3f}{coco['AR100']:>8.3f}")
+    for level, stats in result["per_difficulty"].items():
+        lines.append(f"{'difficulty ' + level:<16}{stats['images']:>7}{stats['AP']:>8.3f}{stats['AP50']:>8.3f}"
+                     f"{stats['AR100']:>8.3f}")
+    for layer, stats in result["per_layer"].items():
+        lines.append(f"{'layer ' + layer:<16}{stats['objects']:>7}{stats['AP']:>8.3f}{stats['AP50']:>8.3f}"
+                     f"{stats['AR100']:>8.3f}")
+    lines.append(f"layout-weighted score {result['layout_weighted']['score']:.4f} over "
+                 f"{result['layout_weighted']['views']} views; weighted COCO AP {result['weighted_coco_ap']:.4f}")
+    return "\n".join(lines)

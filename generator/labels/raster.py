@@ -1,0 +1,96 @@
+"""A small z-buffer rasteriser (pure numpy) for masks of objects alone.
+
+Samples pixel centres (u + 0.5, v + 0.5) with the camera of SPEC 1; depth is planar z,
+interpolated perspective-correctly (1/z is linear in screen space). Triangles are processed in
+vectorised batches of equal candidate-window size, so the cost grows with the pixels covered,
+not with a Python loop over triangles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+NEAR_Z = 1e-4
+
+
+def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
+                    orthographic: bool = False) -> np.ndarray:
+    """(H, W) nearest planar depth of a mesh given in camera coordinates; ``inf`` where it does not project.
+
+    With ``orthographic`` the pixel is u = fx * x + cx (K's focal lengths in pixels per metre).
+    """
+    y0, y1, x0, x1 = 0, height, 0, width
+    depth = np.full((y1 - y0, x1 - x0), np.inf)
+    tri = vertices_cam[faces]  # (T, 3, 3)
+    if not orthographic:
+        tri = tri[(tri[:, :, 2] > NEAR_Z).all(axis=1)]
+    # Closed meshes with outward normals: a back face is always behind a front face, so skip it.
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    facing = normals[:, 2] if orthographic else np.einsum("ij,ij->i", normals, tri[:, 0])
+    tri = tri[facing < 0]
+    if len(tri) == 0:
+        return depth
+    z = tri[:, :, 2]
+    scale = 1.0 if orthographic else z
+    u = K[0, 0] * tri[:, :, 0] / scale + K[0, 2] - 0.5  # pixel-centre coordinates: centre of (i, j) is (j, i)
+    v = K[1, 1] * tri[:, :, 1] / scale + K[1, 2] - 0.5
+    lo_x = np.clip(np.ceil(u.min(axis=1)), x0, x1).astype(int)
+    hi_x = np.clip(np.floor(u.max(axis=1)) + 1, x0, x1).astype(int)
+    lo_y = np.clip(np.ceil(v.min(axis=1)), y0, y1).astype(int)
+    hi_y = np.clip(np.floor(v.max(axis=1)) + 1, y0, y1).astype(int)
+    size_x, size_y = hi_x - lo_x, hi_y - lo_y
+    keep = (size_x > 0) & (size_y > 0)
+    # Batch triangles by their candidate window rounded up to a power of two.
+    bucket_x = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(size_x, 1)))).astype(int)
+    bucket_y = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(size_y, 1)))).astype(int)
+    flat = depth.reshape(-1)
+    row_stride = x1 - x0
+    for bx, by in set(zip(bucket_x[keep].tolist(), bucket_y[keep].tolist())):
+        sel = np.flatnonzero(keep & (bucket_x == bx) & (bucket_y == by))
+        for chunk in np.array_split(sel, max(1, len(sel) * bx * by // 2_000_000 + 1)):
+            _splat(chunk, bx, by, u, v, z, lo_x, lo_y, hi_x, hi_y, flat, x0, y0, row_stride, orthographic)
+    return depth
+
+
+def _splat(idx, bx, by, u, v, z, lo_x, lo_y, hi_x, hi_y, flat, x0, y0, row_stride, orthographic) -> None:
+    gx, gy = np.meshgrid(np.arange(bx), np.arange(by))
+    px = lo_x[idx, None] + gx.reshape(1, -1)  # (n, bx*by)
+    py = lo_y[idx, None] + gy.reshape(1, -1)
+    inside_window = (px < hi_x[idx, None]) & (py < hi_y[idx, None])
+    ua, ub, uc = (u[idx, k, None] for k in range(3))
+    va, vb, vc = (v[idx, k, None] for k in range(3))
+    area = (ub - ua) * (vc - va) - (uc - ua) * (vb - va)
+    area = np.where(np.abs(area) < 1e-12, np.nan, area)
+    w_a = ((ub - px) * (vc - py) - (uc - px) * (vb - py)) / area
+    w_b = ((uc - px) * (va - py) - (ua - px) * (vc - py)) / area
+    w_c = 1.0 - w_a - w_b
+    eps = -1e-9
+    hit = inside_window & (w_a >= eps) & (w_b >= eps) & (w_c >= eps)
+    if orthographic:  # depth is affine in screen space
+        value = w_a * z[idx, 0, None] + w_b * z[idx, 1, None] + w_c * z[idx, 2, None]
+    else:  # 1/z is affine in screen space
+        value = 1.0 / (w_a / z[idx, 0, None] + w_b / z[idx, 1, None] + w_c / z[idx, 2, None])
+    pixel, value = ((py - y0) * row_stride + (px - x0))[hit], value[hit]
+    # Nearest value per pixel: sort by (pixel, depth) and keep each pixel's first entry
+    # (numpy's unbuffered minimum.at is several times slower).
+    order = np.lexsort((value, pixel))
+    pixel, value = pixel[order], value[order]
+    first = np.ones(len(pixel), bool)
+    first[1:] = pixel[1:] != pixel[:-1]
+    pixel, value = pixel[first], value[first]
+    flat[pixel] = np.minimum(flat[pixel], value)
+
+
+def mesh_depth_in_camera(vertices_world: np.ndarray, faces: np.ndarray, K: np.ndarray,
+                         T_cam_from_world: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Full-image planar depth of one mesh alone (``inf`` where it does not project)."""
+    cam = vertices_world @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
+    return rasterize_depth(cam, faces, K, width, height)
+
+
+def finely_tessellated(mesh: trimesh.Trimesh, max_edge_m: float = 0.02) -> trimesh.Trimesh:
+    """The same surface split into small triangles: long thin triangles (the bin's floor fans)
+    waste most of their candidate windows, small ones keep the cost near the covered area."""
+    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge_m)
+    return trimesh.Trimesh(vertices, faces, process=False)

@@ -1,0 +1,87 @@
+"""Previews a person can check labels with: per view an overlay PNG (masks coloured by layer,
+occlusion % on each object, occlusion edges as arrows occluder -> occluded), and a contact sheet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pycocotools import mask as mask_utils
+
+from generator.writers import atomic
+from generator.writers.images import read_rgb_png
+
+LAYER_COLORS_RGB = {0: (40, 200, 60), 1: (250, 220, 40), 2: (250, 130, 20), 3: (230, 40, 40)}
+SHEET_TILE_WIDTH = 320
+SHEET_COLUMNS = 4
+
+
+def _png(image_rgb: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(image_rgb[..., ::-1]))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return data.tobytes()
+
+
+def overlay(rgb: np.ndarray, image: dict, annotations: list[dict]) -> np.ndarray:
+    """Draw one view's labels on its RGB image (returns a new RGB uint8 image)."""
+    scale = max(1, int(round(640 / rgb.shape[1])))  # keep text legible on tiny images
+    canvas = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST).astype(np.float32)
+    centres = {}
+    for ann in annotations:
+        mask = mask_utils.decode(ann["segmentation"]).astype(bool)
+        mask = cv2.resize(mask.astype(np.uint8), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST) > 0
+        color = np.array(LAYER_COLORS_RGB[ann["layer"]], np.float32)
+        canvas[mask] = 0.45 * canvas[mask] + 0.55 * color
+        ys, xs = np.nonzero(mask)
+        centres[ann["id"]] = (int(xs.mean()), int(ys.mean()))
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(canvas, contours, -1, tuple(float(c) for c in color), 1)
+    canvas = np.clip(canvas, 0, 255).astype(np.uint8)
+    for edge in image.get("occlusion_edges", []):
+        if edge["occluder"] in centres and edge["occluded"] in centres:
+            cv2.arrowedLine(canvas, centres[edge["occluder"]], centres[edge["occluded"]], (255, 255, 255), 2,
+                            cv2.LINE_AA, tipLength=0.15)
+    for ann in annotations:
+        x, y = centres[ann["id"]]
+        text = f"{100 * ann['occlusion']:.0f}%"
+        for color, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+            cv2.putText(canvas, text, (x - 12, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, thickness, cv2.LINE_AA)
+    header = f"scene {image['scene_id']} view {image['view_id']}  difficulty {image.get('difficulty', '-')}"
+    cv2.putText(canvas, header, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(canvas, header, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+    return canvas
+
+
+def contact_sheet(tiles: list[np.ndarray]) -> np.ndarray:
+    resized = [cv2.resize(t, (SHEET_TILE_WIDTH, int(round(t.shape[0] * SHEET_TILE_WIDTH / t.shape[1]))),
+                          interpolation=cv2.INTER_AREA) for t in tiles]
+    height = max(t.shape[0] for t in resized)
+    rows = []
+    for start in range(0, len(resized), SHEET_COLUMNS):
+        row = resized[start:start + SHEET_COLUMNS]
+        row += [np.zeros((height, SHEET_TILE_WIDTH, 3), np.uint8)] * (SHEET_COLUMNS - len(row))
+        rows.append(np.hstack([np.pad(t, ((0, height - t.shape[0]), (0, 0), (0, 0))) for t in row]))
+    return np.vstack(rows)
+
+
+def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int = 24) -> list[Path]:
+    """Overlay per view into ``out_dir`` plus ``contact_sheet.png``; returns the written paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    by_image: dict[int, list] = {}
+    for ann in coco["annotations"]:
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    written, tiles = [], []
+    for image in coco["images"]:
+        picture = overlay(read_rgb_png(dataset_dir / image["file_name"]), image, by_image.get(image["id"], []))
+        path = out_dir / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png"
+        atomic.write_bytes(path, _png(picture))
+        written.append(path)
+        if len(tiles) < max_sheet_views:
+            tiles.append(picture)
+    if tiles:
+        sheet = out_dir / "contact_sheet.png"
+        atomic.write_bytes(sheet, _png(contact_sheet(tiles)))
+        written.append(sheet)
+    return written

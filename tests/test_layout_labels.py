@@ -1,0 +1,85 @@
+"""Layout labels on hand-built masks with known answers (SPEC 3-4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from generator.labels import layout
+from generator.labels.layout import OcclusionEdge
+
+
+def rect(shape, y0, y1, x0, x1):
+    mask = np.zeros(shape, bool)
+    mask[y0:y1, x0:x1] = True
+    return mask
+
+
+def edges_of(*pairs):
+    return [OcclusionEdge(a, b, 10, 0.01) for a, b in pairs]
+
+
+def test_chain_gives_top_secondary_others():
+    assert layout.layers(3, edges_of((0, 1), (1, 2))) == [0, 1, 3]
+
+
+def test_two_tops_covering_one_makes_it_others():
+    assert layout.layers(3, edges_of((0, 2), (1, 2))) == [0, 0, 3]
+
+
+def test_interlocked_pair_is_secondary_and_a_three_cycle_with_two_parents_is_interlock():
+    assert layout.layers(2, edges_of((0, 1), (1, 0))) == [1, 1]
+    full = [(a, b) for a in range(3) for b in range(3) if a != b]
+    assert layout.layers(3, edges_of(*full)) == [2, 2, 2]
+    # a cycle that an outside object covers is "others"
+    assert layout.layers(3, edges_of((0, 1), (1, 2), (2, 1))) == [0, 3, 3]
+
+
+def test_occlusion_edges_matrix_and_percentage_from_masks():
+    shape = (20, 20)
+    # b is a 10x10 square; a lies on top of its right half (closer to the camera by 5 cm)
+    u_b = rect(shape, 5, 15, 5, 15)
+    v_a = rect(shape, 5, 15, 10, 18)
+    v_b = u_b & ~v_a
+    depth_a = np.where(rect(shape, 5, 15, 10, 18), 0.95, np.inf)
+    depth_b = np.where(u_b, 1.0, np.inf)
+    edges = layout.occlusion_edges([v_a, v_b], [v_a, u_b], [depth_a, depth_b], min_pixels=5)
+    assert len(edges) == 1
+    edge = edges[0]
+    assert (edge.occluder, edge.occluded, edge.pixels) == (0, 1, 50)
+    assert edge.depth_diff == pytest.approx(0.05)
+    assert layout.occlusion(v_b, u_b) == pytest.approx(0.5)
+    assert layout.occlusion(v_a, v_a) == 0.0
+    matrix = layout.relation_matrix(2, edges)
+    assert matrix.tolist() == [[0, 1], [-1, 0]]
+    assert np.array_equal(matrix, -matrix.T)
+    # below the pixel threshold there is no edge
+    assert layout.occlusion_edges([v_a, v_b], [v_a, u_b], [depth_a, depth_b], min_pixels=51) == []
+
+
+def test_interlocked_matrix_sign_follows_the_larger_pixel_count():
+    edges = [OcclusionEdge(0, 1, 30, 0.01), OcclusionEdge(1, 0, 12, 0.01)]
+    assert layout.relation_matrix(2, edges).tolist() == [[0, 1], [-1, 0]]
+
+
+def test_cross_cut_object_is_incomplete():
+    shape = (30, 30)
+    whole = rect(shape, 5, 25, 5, 25)
+    cut = whole & ~rect(shape, 12, 16, 0, 30)  # a bar across the middle splits it in two
+    assert layout.fragments(whole, 10, 0.05) == 1
+    assert layout.fragments(cut, 10, 0.05) == 2
+    speck = cut.copy()
+    speck[0, 0] = True  # a one-pixel fragment does not count
+    assert layout.fragments(speck, 10, 0.05) == 2
+
+
+@pytest.mark.parametrize("layers, occ, complete, cats, level", [
+    ([0, 1], [0.0, 0.04], [True, True], [1, 2], 1),
+    ([0, 3], [0.0, 0.04], [True, True], [1, 2], 2),  # a layer-3 object rules out level 1
+    ([0, 1], [0.0, 0.30], [True, True], [1, 2], 2),  # more than 5% occlusion
+    ([0, 1], [0.0, 0.30], [True, False], [1, 2], 3),
+    ([0, 1], [0.0, 0.00], [True, True], [1, 1], 4),  # duplicates
+    ([0, 1], [0.0, 0.30], [False, True], [2, 2], 5),
+])
+def test_difficulty_levels(layers, occ, complete, cats, level):
+    assert layout.difficulty(layers, occ, complete, cats) == level

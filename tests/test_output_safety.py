@@ -1,0 +1,67 @@
+"""Output directories are never clobbered; objects that leave the bin are removed and reported."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import yaml
+
+from tests.conftest import REPO, read_json
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "generator", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_non_empty_output_directory_is_refused_untouched(tmp_path, tiny_config_file):
+    out = tmp_path / "precious"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    result = run_cli("generate", "--config", tiny_config_file, "--out", out)
+    assert result.returncode == 1
+    assert result.stderr.strip() == f"binsynth: error: output directory {out} is not empty; choose another or pass --overwrite"
+    result = run_cli("generate", "--config", tiny_config_file, "--out", out, "--overwrite")
+    assert result.returncode == 1 and "not a binsynth dataset" in result.stderr
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+
+
+def test_unwritable_output_is_one_clear_line(tmp_path, tiny_config_file):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    result = run_cli("generate", "--config", tiny_config_file, "--out", blocker / "sub")
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"binsynth: error: cannot write to output directory {blocker / 'sub'}")
+
+
+def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
+    from generator import pipeline
+    from generator.config import validate
+
+    # A small, shallow bin and many objects in two waves: some must end up on the table.
+    config = validate({
+        "dataset": {"scenes": 1, "views_per_scene": 1, "seed": 3, "min_visible_pixels": 5},
+        "camera": {"width": 64, "height": 48},
+        "bin": {"outer_length_m": 0.2, "outer_width_m": 0.16, "height_m": 0.04, "corner_radius_m": 0.01},
+        "objects": {"count": [10, 10], "waves": 2, "classes": {"box": 1, "can": 1, "fruit": 1}},
+        "render": {"samples": 1, "denoiser": "none"},
+    }, "inline")
+    summary = pipeline.generate(config, tmp_path / "ds")
+    scene = read_json(tmp_path / "ds" / "scenes" / "000000" / "scene.json")
+    assert [w["wave"] for w in scene["physics"]["waves"]] == [0, 1]
+    assert scene["removed"] and summary.removed_objects == len(scene["removed"])
+    assert {r["reason"] for r in scene["removed"]} <= {"outside the bin", "below the bin floor"}
+    kept = {o["instance_id"] for o in scene["objects"]}
+    removed = {r["instance_id"] for r in scene["removed"]}
+    assert kept.isdisjoint(removed) and len(kept | removed) == 10
+    inner_x = 0.1 - 0.006
+    for obj in scene["objects"]:
+        position = np.array(obj["T_world_from_object"])[:3, 3]
+        assert abs(position[0]) < inner_x and position[2] > 0.0
+    # removed objects are gone from the render, so they are never annotated
+    coco = read_json(tmp_path / "ds" / "annotations.json")
+    assert removed.isdisjoint({a["instance_id"] for a in coco["annotations"]})
+    assert yaml.safe_load((tmp_path / "ds" / "config.yaml").read_text())["objects"]["waves"] == 2
