@@ -33,7 +33,6 @@ def main() -> None:
     from generator.labels.annotate import label_view
     from generator.labels.gravity import gravity_layout
     from generator.labels.masks import view_masks
-    from generator.labels.raster import finely_tessellated
     from generator.recipe import sample_scene_recipe
 
     config = validate(CONFIG, "bench")
@@ -46,7 +45,7 @@ def main() -> None:
 
     start = time.perf_counter()
     meshes = pipeline._world_meshes(recipe, physics)
-    bin_mesh = finely_tessellated(recipe.bin.mesh())
+    bin_mesh = recipe.bin.mesh()
     scene_setup = time.perf_counter() - start
     runs = []
     for _ in range(3):

@@ -23,7 +23,6 @@ from generator.config import Config
 from generator.labels.annotate import ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.masks import view_masks
-from generator.labels.raster import finely_tessellated
 from generator.recipe import SceneRecipe, sample_scene_recipe
 from generator.records import PhysicsResult, RenderedView
 from generator.writers import atomic, coco, images, layout, order
@@ -162,7 +161,7 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False,
             times.physics += physics.seconds
             image_records, annotation_records = [], []
             meshes = _world_meshes(recipe, physics)
-            geometry = (meshes, finely_tessellated(recipe.bin.mesh()))
+            geometry = (meshes, recipe.bin.mesh())
             start = time.perf_counter()
             b = recipe.bin
             gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,

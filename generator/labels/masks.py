@@ -11,8 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from generator.camera import project
-from generator.labels.raster import mesh_depth_in_camera
+from generator.labels.raster import mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
 
 BIN_IN_FRONT_TOLERANCE_M = 1e-4
 
@@ -34,12 +33,20 @@ def view_masks(instance_map: np.ndarray, meshes: dict[int, object], bin_mesh, K:
     bin_depth = mesh_depth_in_camera(bin_mesh.vertices, bin_mesh.faces, K, T_cam_from_world, width, height)
     result = {}
     for instance_id, mesh in meshes.items():
-        alone = mesh_depth_in_camera(mesh.vertices, mesh.faces, K, T_cam_from_world, width, height)
+        # Work inside the object's projected window; full-image arrays are only filled there.
+        cam = to_camera(mesh.vertices, T_cam_from_world)
+        window = projected_window(cam, K, width, height)
         visible = instance_map == instance_id
-        amodal = np.isfinite(alone) | visible
-        unoccluded = (amodal & ~(bin_depth < alone - BIN_IN_FRONT_TOLERANCE_M)) | visible
-        uv, _ = project(K, T_cam_from_world, mesh.vertices)
-        truncated = bool((uv[:, 0] < 0).any() or (uv[:, 0] > width).any() or (uv[:, 1] < 0).any()
+        amodal, unoccluded = visible.copy(), visible.copy()
+        alone = np.full((height, width), np.inf, dtype=np.float32)
+        if window is not None:
+            y0, y1, x0, x1 = window
+            crop = rasterize_depth(cam, mesh.faces, K, width, height, window=window)
+            amodal[y0:y1, x0:x1] |= np.isfinite(crop)
+            unoccluded[y0:y1, x0:x1] |= np.isfinite(crop) & ~(bin_depth[y0:y1, x0:x1] < crop - BIN_IN_FRONT_TOLERANCE_M)
+            alone[y0:y1, x0:x1] = crop
+        uv = cam[:, :2] / cam[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        truncated = bool((cam[:, 2] <= 0).any() or (uv < 0).any() or (uv[:, 0] > width).any()
                          or (uv[:, 1] > height).any())
         result[instance_id] = ObjectMasks(instance_id, visible, unoccluded, amodal, alone, truncated)
     return result

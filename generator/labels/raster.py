@@ -9,18 +9,18 @@ not with a Python loop over triangles.
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 
 NEAR_Z = 1e-4
 
 
 def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
-                    orthographic: bool = False) -> np.ndarray:
-    """(H, W) nearest planar depth of a mesh given in camera coordinates; ``inf`` where it does not project.
+                    orthographic: bool = False, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """Nearest planar depth of a mesh given in camera coordinates; ``inf`` where it does not project.
 
+    Covers the image rows y0:y1 and columns x0:x1 of ``window`` (default: the whole image).
     With ``orthographic`` the pixel is u = fx * x + cx (K's focal lengths in pixels per metre).
     """
-    y0, y1, x0, x1 = 0, height, 0, width
+    y0, y1, x0, x1 = window if window is not None else (0, height, 0, width)
     depth = np.full((y1 - y0, x1 - x0), np.inf)
     tri = vertices_cam[faces]  # (T, 3, 3)
     if not orthographic:
@@ -41,9 +41,8 @@ def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, 
     hi_y = np.clip(np.floor(v.max(axis=1)) + 1, y0, y1).astype(int)
     size_x, size_y = hi_x - lo_x, hi_y - lo_y
     keep = (size_x > 0) & (size_y > 0)
-    # Batch triangles by their candidate window rounded up to a power of two.
-    bucket_x = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(size_x, 1)))).astype(int)
-    bucket_y = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(size_y, 1)))).astype(int)
+    # Batch triangles by their candidate window, rounded up to 1, 2, 4 or a multiple of 8 pixels.
+    bucket_x, bucket_y = _bucket(size_x), _bucket(size_y)
     flat = depth.reshape(-1)
     row_stride = x1 - x0
     for bx, by in set(zip(bucket_x[keep].tolist(), bucket_y[keep].tolist())):
@@ -53,25 +52,35 @@ def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, 
     return depth
 
 
+def _bucket(size: np.ndarray) -> np.ndarray:
+    small = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(size, 1)))).astype(int)
+    return np.where(size <= 4, small, -(-size // 8) * 8)
+
+
 def _splat(idx, bx, by, u, v, z, lo_x, lo_y, hi_x, hi_y, flat, x0, y0, row_stride, orthographic) -> None:
     gx, gy = np.meshgrid(np.arange(bx), np.arange(by))
     px = lo_x[idx, None] + gx.reshape(1, -1)  # (n, bx*by)
     py = lo_y[idx, None] + gy.reshape(1, -1)
-    inside_window = (px < hi_x[idx, None]) & (py < hi_y[idx, None])
     ua, ub, uc = (u[idx, k, None] for k in range(3))
     va, vb, vc = (v[idx, k, None] for k in range(3))
     area = (ub - ua) * (vc - va) - (uc - ua) * (vb - va)
-    area = np.where(np.abs(area) < 1e-12, np.nan, area)
-    w_a = ((ub - px) * (vc - py) - (uc - px) * (vb - py)) / area
-    w_b = ((uc - px) * (va - py) - (ua - px) * (vc - py)) / area
-    w_c = 1.0 - w_a - w_b
-    eps = -1e-9
-    hit = inside_window & (w_a >= eps) & (w_b >= eps) & (w_c >= eps)
+    # Edge functions scaled by the signed area: the pixel centre is inside when all three have the
+    # triangle's orientation sign (tested without divisions; weights only for the hits).
+    sign = np.sign(area)
+    e_a = ((ub - px) * (vc - py) - (uc - px) * (vb - py)) * sign
+    e_b = ((uc - px) * (va - py) - (ua - px) * (vc - py)) * sign
+    doubled = np.abs(area)
+    eps = 1e-9 * doubled
+    hit = (px < hi_x[idx, None]) & (py < hi_y[idx, None]) & (e_a >= -eps) & (e_b >= -eps) & \
+        (doubled - e_a - e_b >= -eps) & (doubled > 1e-12)
+    rows = np.nonzero(hit)[0]
+    w_a, w_b = e_a[hit] / doubled[rows, 0], e_b[hit] / doubled[rows, 0]
+    z_a, z_b, z_c = (z[idx[rows], k] for k in range(3))
     if orthographic:  # depth is affine in screen space
-        value = w_a * z[idx, 0, None] + w_b * z[idx, 1, None] + w_c * z[idx, 2, None]
+        value = w_a * z_a + w_b * z_b + (1.0 - w_a - w_b) * z_c
     else:  # 1/z is affine in screen space
-        value = 1.0 / (w_a / z[idx, 0, None] + w_b / z[idx, 1, None] + w_c / z[idx, 2, None])
-    pixel, value = ((py - y0) * row_stride + (px - x0))[hit], value[hit]
+        value = 1.0 / (w_a / z_a + w_b / z_b + (1.0 - w_a - w_b) / z_c)
+    pixel = ((py - y0) * row_stride + (px - x0))[hit]
     # Nearest value per pixel: sort by (pixel, depth) and keep each pixel's first entry
     # (numpy's unbuffered minimum.at is several times slower).
     order = np.lexsort((value, pixel))
@@ -82,15 +91,24 @@ def _splat(idx, bx, by, u, v, z, lo_x, lo_y, hi_x, hi_y, flat, x0, y0, row_strid
     flat[pixel] = np.minimum(flat[pixel], value)
 
 
+def to_camera(vertices_world: np.ndarray, T_cam_from_world: np.ndarray) -> np.ndarray:
+    return vertices_world @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
+
+
 def mesh_depth_in_camera(vertices_world: np.ndarray, faces: np.ndarray, K: np.ndarray,
                          T_cam_from_world: np.ndarray, width: int, height: int) -> np.ndarray:
     """Full-image planar depth of one mesh alone (``inf`` where it does not project)."""
-    cam = vertices_world @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
-    return rasterize_depth(cam, faces, K, width, height)
+    return rasterize_depth(to_camera(vertices_world, T_cam_from_world), faces, K, width, height)
 
 
-def finely_tessellated(mesh: trimesh.Trimesh, max_edge_m: float = 0.02) -> trimesh.Trimesh:
-    """The same surface split into small triangles: long thin triangles (the bin's floor fans)
-    waste most of their candidate windows, small ones keep the cost near the covered area."""
-    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=max_edge_m)
-    return trimesh.Trimesh(vertices, faces, process=False)
+def projected_window(vertices_cam: np.ndarray, K: np.ndarray, width: int, height: int):
+    """(y0, y1, x0, x1) pixel window holding the projection of points in front of the camera, or None."""
+    front = vertices_cam[vertices_cam[:, 2] > NEAR_Z]
+    if len(front) == 0:
+        return None
+    u = K[0, 0] * front[:, 0] / front[:, 2] + K[0, 2]
+    v = K[1, 1] * front[:, 1] / front[:, 2] + K[1, 2]
+    x0, x1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 1)
+    y0, y1 = max(0, int(np.floor(v.min())) - 1), min(height, int(np.ceil(v.max())) + 1)
+    return (y0, y1, x0, x1) if x0 < x1 and y0 < y1 else None
+
