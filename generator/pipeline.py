@@ -6,7 +6,6 @@ its files is on disk, so a crash never leaves a scene that looks finished.
 
 from __future__ import annotations
 
-import json
 import platform
 import resource
 import shutil
@@ -227,6 +226,3 @@ def _difficulty_report(config: Config, targets: list, achieved: list[int]) -> di
         report["scenes_steered"] = {str(level): targets.count(level) for level in range(1, 6)}
     return report
 
-
-def load_annotations(out_dir: Path) -> dict:
-    return json.loads((Path(out_dir) / layout.ANNOTATIONS).read_text(encoding="utf-8"))

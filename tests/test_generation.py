@@ -235,3 +235,59 @@ def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
         assert ann["occlusion"] == 0.0 and ann["layer"] == 0 and ann["complete"]
         assert image["occlusion_edges"] == [] and image["relation_matrix"] == [[0]]
         assert image["difficulty"] == 1
+
+
+def test_masks_nest_on_a_real_view(dataset):
+    """V ⊆ U ⊆ A on rendered views; U differs from A only where the bin is in front of the object."""
+    from generator.labels.masks import view_masks
+    from generator.labels.raster import mesh_depth_in_camera
+
+    coco = read_json(dataset / "annotations.json")
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    for image in coco["images"]:
+        scene = scenes[image["scene_id"]]
+        meshes = world_meshes(scene)
+        container = bin_mesh(scene)
+        K = np.array(image["camera"]["K"])
+        T = np.array(image["camera"]["T_cam_from_world"])
+        instance = read_instance_png(dataset / image["instance_file"])
+        masks = view_masks(instance, meshes, container, K, T)
+        bin_depth = mesh_depth_in_camera(container.vertices, container.faces, K, T, image["width"], image["height"])
+        for m in masks.values():
+            assert not (m.visible & ~m.unoccluded).any() and not (m.unoccluded & ~m.amodal).any()
+            hidden_by_bin = m.amodal & ~m.unoccluded
+            assert (bin_depth[hidden_by_bin] < m.alone_depth[hidden_by_bin]).all()
+            # the object's own raster covers its visible pixels and has the rendered depth there (no
+            # pixel offset); Cycles' first sample is jittered inside the pixel, so a rare silhouette
+            # pixel is hit by the render but not at the pixel centre
+            depth = read_depth_exr(dataset / image["depth_file"])
+            covered = m.visible & np.isfinite(m.alone_depth)
+            assert covered.sum() >= 0.99 * m.visible.sum()
+            assert np.abs(depth[covered] - m.alone_depth[covered]).max() < 0.002
+
+
+def test_difficulty_mix_is_steered_and_reported(tmp_path):
+    from generator import pipeline
+    from generator.config import validate
+
+    config = validate({
+        "dataset": {"scenes": 5, "views_per_scene": 1, "seed": 1, "min_visible_pixels": 5},
+        "camera": {"width": 64, "height": 48, "elevation_deg": [80, 90]},
+        "objects": {"difficulty_mix": {1: 1, 2: 1, 3: 1, 4: 1, 5: 1}},
+        "render": {"samples": 1, "denoiser": "none"},
+    }, "inline")
+    pipeline.generate(config, tmp_path / "ds")
+    manifest = read_json(tmp_path / "ds" / "manifest.json")
+    coco = read_json(tmp_path / "ds" / "annotations.json")
+    report = manifest["difficulty"]
+    assert report["scenes_steered"] == {"1": 1, "2": 1, "3": 1, "4": 1, "5": 1}
+    assert report["target_share"]["3"] == pytest.approx(0.2)
+    levels = [im["difficulty"] for im in coco["images"]]
+    assert report["achieved_views"] == {str(k): levels.count(k) for k in range(1, 6)}
+    for image in coco["images"]:
+        scene = read_json(tmp_path / "ds" / "scenes" / f"{image['scene_id']:06d}" / "scene.json")
+        categories = [a["category_id"] for a in coco["annotations"] if a["image_id"] == image["id"]]
+        # SPEC 4: levels 4-5 exactly when an annotated class repeats
+        assert (image["difficulty"] >= 4) == (len(set(categories)) < len(categories))
+        if scene["recipe"]["target_difficulty"] <= 3:  # steered to unique classes
+            assert image["difficulty"] <= 3

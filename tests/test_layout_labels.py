@@ -83,3 +83,32 @@ def test_cross_cut_object_is_incomplete():
 ])
 def test_difficulty_levels(layers, occ, complete, cats, level):
     assert layout.difficulty(layers, occ, complete, cats) == level
+
+
+def test_gravity_layout_of_a_stack_reads_top_to_bottom():
+    import trimesh
+
+    from generator.config import LabelsConfig
+    from generator.labels.gravity import gravity_layout
+
+    bottom = trimesh.creation.box(extents=(0.2, 0.1, 0.05))
+    bottom.apply_translation((0.0, 0.0, 0.025))
+    middle = trimesh.creation.box(extents=(0.1, 0.1, 0.05))
+    middle.apply_translation((0.03, 0.0, 0.075))
+    top = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    top.apply_translation((0.05, 0.0, 0.12))
+    aside = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    aside.apply_translation((-0.2, 0.1, 0.025))
+    result = gravity_layout({1: bottom, 2: middle, 3: top, 4: aside}, 0.3, 0.2, LabelsConfig())
+    assert result.instance_ids == [1, 2, 3, 4]
+    assert result.layers == [3, 1, 0, 0]  # bottom is covered by a secondary object
+    edges = {(result.instance_ids[e.occluder], result.instance_ids[e.occluded]): e for e in result.edges}
+    # seen from above, the top box hides part of both boxes below it
+    assert set(edges) == {(2, 1), (3, 1), (3, 2)}
+    # 2 mm pixels: the middle box shows 10 x 10 cm minus the top box's 4 x 4 cm over the bottom one
+    assert edges[(2, 1)].pixels == pytest.approx(50 * 50 - 20 * 20, rel=0.05)
+    assert edges[(3, 1)].pixels == pytest.approx(20 * 20, rel=0.05)
+    assert edges[(2, 1)].depth_diff == pytest.approx(0.05, abs=1e-6)  # top faces 5 cm apart
+    assert edges[(3, 1)].depth_diff == pytest.approx(0.09, abs=1e-6)
+    assert result.occlusion[0] == pytest.approx(0.5, abs=0.02)
+    assert result.occlusion[2] == 0.0 and result.occlusion[3] == 0.0

@@ -8,7 +8,7 @@ import numpy as np
 
 from generator.config import LabelsConfig
 from generator.labels import layout
-from generator.labels.instances import VisibleInstance, encode_rle, visible_instances
+from generator.labels.instances import VisibleInstance, coco_bbox, encode_rle, visible_instances
 from generator.labels.masks import ObjectMasks
 
 
@@ -33,11 +33,6 @@ class ViewLabels:
     difficulty: int
 
 
-def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    return int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)
-
-
 def label_view(instance_map: np.ndarray, masks: dict[int, ObjectMasks], category_of: dict[int, int],
                min_visible_pixels: int, cfg: LabelsConfig) -> ViewLabels:
     visible = visible_instances(instance_map, min_visible_pixels)
@@ -49,7 +44,7 @@ def label_view(instance_map: np.ndarray, masks: dict[int, ObjectMasks], category
     for v, m, layer in zip(visible, chosen, layer_of):
         pieces = layout.fragments(m.visible, cfg.fragment_min_pixels, cfg.fragment_min_fraction)
         objects.append(ObjectLabels(
-            visible=v, amodal_rle=encode_rle(m.amodal), amodal_bbox=_bbox(m.amodal),
+            visible=v, amodal_rle=encode_rle(m.amodal), amodal_bbox=coco_bbox(m.amodal),
             occlusion=round(layout.occlusion(m.visible, m.unoccluded), 6),
             visib_fract=round(float(m.visible.sum() / m.amodal.sum()), 6),
             layer=layer, complete=pieces <= 1, num_fragments=pieces, truncated=m.truncated,

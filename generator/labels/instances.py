@@ -16,6 +16,20 @@ class VisibleInstance:
     rle: dict  # COCO RLE with "counts" as str
 
 
+def mask_extent(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) of the mask's True pixels (end-exclusive), or None for an empty mask."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return None
+    return int(rows[0]), int(rows[-1] + 1), int(cols[0]), int(cols[-1] + 1)
+
+
+def coco_bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """COCO [x, y, width, height] in pixel edges of a non-empty mask."""
+    y0, y1, x0, x1 = mask_extent(mask)
+    return x0, y0, x1 - x0, y1 - y0
+
+
 def encode_rle(mask: np.ndarray) -> dict:
     rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
     return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": rle["counts"].decode("ascii")}
@@ -29,7 +43,5 @@ def visible_instances(instance_map: np.ndarray, min_visible_pixels: int) -> list
         if instance_id == 0 or count < min_visible_pixels:
             continue
         mask = instance_map == instance_id
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        bbox = (int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1))
-        found.append(VisibleInstance(int(instance_id), int(count), bbox, encode_rle(mask)))
+        found.append(VisibleInstance(int(instance_id), int(count), coco_bbox(mask), encode_rle(mask)))
     return found

@@ -13,6 +13,8 @@ import cv2
 import networkx as nx
 import numpy as np
 
+from generator.labels.instances import mask_extent
+
 LAYER_TOP, LAYER_SECONDARY, LAYER_INTERLOCK, LAYER_OTHERS = 0, 1, 2, 3
 
 
@@ -33,8 +35,8 @@ def occlusion(visible: np.ndarray, unoccluded: np.ndarray) -> float:
 def occlusion_edges(visible: list[np.ndarray], unoccluded: list[np.ndarray], alone_depth: list[np.ndarray],
                     min_pixels: int) -> list[OcclusionEdge]:
     """a -> b when at least ``min_pixels`` pixels of U_b are seen as a (U_b and V_a)."""
-    boxes_u = [_box(m) for m in unoccluded]
-    boxes_v = [_box(m) for m in visible]
+    boxes_u = [mask_extent(m) for m in unoccluded]
+    boxes_v = [mask_extent(m) for m in visible]
     edges = []
     for b, u_b in enumerate(unoccluded):
         for a, v_a in enumerate(visible):
@@ -48,11 +50,6 @@ def occlusion_edges(visible: list[np.ndarray], unoccluded: list[np.ndarray], alo
                 diff = np.median(alone_depth[b][shared] - alone_depth[a][shared])
                 edges.append(OcclusionEdge(a, b, count, float(diff)))
     return edges
-
-
-def _box(mask: np.ndarray):
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    return None if len(rows) == 0 else (rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
 
 
 def _overlap(a, b):
