@@ -8,7 +8,8 @@ from pathlib import Path
 
 from generator.config import ConfigError, describe_defaults, load_config
 from generator.records import SceneError
-from generator.writers.layout import OutputError
+from generator.datasets import DatasetError
+from generator.writers.layout import OutputError, Shard
 
 
 class UsageError(ValueError):
@@ -27,6 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, help="override dataset.seed")
     gen.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
                      help="override any config field (YAML value), repeatable")
+    gen.add_argument("--shard", default="0/1", metavar="I/N",
+                     help="generate only shard I of N (scenes whose index is I modulo N); default 0/1")
     gen.add_argument("--overwrite", action="store_true", help="replace an existing binsynth dataset in --out")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -40,8 +43,39 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--iou-type", choices=("segm", "bbox"), default="segm")
     ev.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
+    merge = sub.add_parser("merge", help="merge shard outputs of one config into one dataset")
+    merge.add_argument("out", type=Path, help="new output directory")
+    merge.add_argument("shards", type=Path, nargs="+", help="shard output directories")
+
+    check = sub.add_parser("validate", help="check a dataset's files, ids and label invariants")
+    check.add_argument("dataset", type=Path)
+
     sub.add_parser("config-docs", help="print every config field with its default and meaning")
     return parser
+
+
+def _merge(args) -> int:
+    from generator.datasets import merge
+
+    result = merge(args.out, args.shards)
+    print(f"merged {result['scenes']} scenes from {len(args.shards)} shards into {args.out}")
+    if result["missing"]:
+        print(f"binsynth: warning: scenes missing from the shards: {result['missing'][:20]}"
+              f"{' ...' if len(result['missing']) > 20 else ''}", file=sys.stderr)
+    return 0
+
+
+def _validate(args) -> int:
+    from generator.datasets import validate_dataset
+
+    problems = validate_dataset(args.dataset)
+    for problem in problems:
+        print(f"{args.dataset}: {problem}")
+    if problems:
+        print(f"binsynth: {len(problems)} problem(s) found in {args.dataset}", file=sys.stderr)
+        return 1
+    print(f"{args.dataset}: valid")
+    return 0
 
 
 def _read_json(path: Path, what: str):
@@ -88,12 +122,16 @@ def _generate(args) -> int:
         if flag is not None:
             overrides.append(f"{key}={flag}")
     config = load_config(args.config, overrides)
+    try:
+        shard = Shard.parse(args.shard)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
     from tqdm import tqdm
 
     from generator import pipeline
 
-    total = config.dataset.scenes * config.dataset.views_per_scene
+    total = len(shard.scene_ids(config.dataset.scenes)) * config.dataset.views_per_scene
     bars = []  # created at the first finished view, so a refused output directory prints no bar
 
     def on_view(scene_id: int, view_id: int) -> None:
@@ -104,7 +142,7 @@ def _generate(args) -> int:
         bars[0].update(1)
 
     try:
-        summary = pipeline.generate(config, args.out, overwrite=args.overwrite, on_view=on_view)
+        summary = pipeline.generate(config, args.out, overwrite=args.overwrite, shard=shard, on_view=on_view)
     finally:
         for bar in bars:
             bar.close()
@@ -122,16 +160,21 @@ def main(argv: list[str] | None = None) -> int:
             return _preview(args)
         if args.command == "evaluate":
             return _evaluate(args)
+        if args.command == "merge":
+            return _merge(args)
+        if args.command == "validate":
+            return _validate(args)
         print(describe_defaults())
         return 0
     except ConfigError as exc:
         print(f"binsynth: config error: {exc}", file=sys.stderr)
         return 2
-    except (OutputError, SceneError, UsageError) as exc:
+    except (OutputError, SceneError, UsageError, DatasetError) as exc:
         print(f"binsynth: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("binsynth: interrupted; finished scenes are kept, the partial one is not", file=sys.stderr)
+        print("binsynth: interrupted; finished scenes are kept: run the same command again to finish",
+              file=sys.stderr)
         return 130
 
 

@@ -131,68 +131,95 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     return image, annotations
 
 
-def generate(config: Config, out_dir: Path, *, overwrite: bool = False,
-             on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
-    """Generate the whole dataset described by ``config`` into ``out_dir``.
+def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, scratch: str, times: StageTimes,
+                    on_view) -> None:
+    """Build, drop, render and label one scene; it appears under its final name only when complete."""
+    recipe = sample_scene_recipe(config, scene_id)
+    final_dir = scenes_root / layout.scene_dir_name(scene_id)
+    partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
 
-    ``on_view(scene_id, view_id)`` is called after each view is on disk (progress reporting).
+    scene, physics, build_s = backend.build_and_drop(recipe, config)
+    times.scene_build += build_s
+    times.physics += physics.seconds
+    image_records, annotation_records = [], []
+    meshes = _world_meshes(recipe, physics)
+    geometry = (meshes, recipe.bin.mesh())
+    start = time.perf_counter()
+    b = recipe.bin
+    gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,
+                             b.outer_width_m / 2 - b.wall_thickness_m, config.labels)
+    times.labels += time.perf_counter() - start
+    for rendered in backend.render_views(scene, recipe, config, scratch):
+        image, annotations = _write_view(partial, recipe, geometry, rendered, config, times)
+        image_records.append(image)
+        annotation_records += annotations
+        if on_view:
+            on_view(scene_id, rendered.view_id)
+
+    start = time.perf_counter()
+    atomic.write_json(partial / layout.SCENE_RECORD,
+                      _scene_record(recipe, physics, gravity, image_records, annotation_records))
+    atomic.fsync_dir(partial)
+    partial.rename(final_dir)
+    atomic.fsync_dir(scenes_root)
+    times.writing += time.perf_counter() - start
+    times.scenes += 1
+
+
+def generate(config: Config, out_dir: Path, *, overwrite: bool = False, shard: layout.Shard = layout.Shard(0, 1),
+             on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
+    """Generate the scenes of ``shard`` of the dataset described by ``config`` into ``out_dir``.
+
+    Running it again on an interrupted output directory (same config and shard) keeps the
+    finished scenes, redoes the partial one and finishes the run; the result equals an
+    uninterrupted run. ``on_view(scene_id, view_id)`` is called for every view on disk.
     """
     out_dir = Path(out_dir)
     times = StageTimes()
     start = time.perf_counter()
-    layout.prepare_output_dir(out_dir, overwrite)
+    run = layout.run_record(config.to_dict(), shard, generator.__version__)
+    layout.prepare_output_dir(out_dir, overwrite, run)
     atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
     from generator.blender import backend  # imports bpy: only once the inputs are known to be good
 
     times.startup = time.perf_counter() - start
-    all_images, all_annotations, removed, targets = [], [], 0, []
+    scene_ids = shard.scene_ids(config.dataset.scenes)
     scenes_root = out_dir / layout.SCENES
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
-        for scene_id in range(config.dataset.scenes):
-            recipe = sample_scene_recipe(config, scene_id)
-            final_dir = scenes_root / layout.scene_dir_name(scene_id)
-            partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
-            shutil.rmtree(partial, ignore_errors=True)
-            partial.mkdir(parents=True)
-
-            scene, physics, build_s = backend.build_and_drop(recipe, config)
-            times.scene_build += build_s
-            times.physics += physics.seconds
-            image_records, annotation_records = [], []
-            meshes = _world_meshes(recipe, physics)
-            geometry = (meshes, recipe.bin.mesh())
-            start = time.perf_counter()
-            b = recipe.bin
-            gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,
-                                     b.outer_width_m / 2 - b.wall_thickness_m, config.labels)
-            times.labels += time.perf_counter() - start
-            for rendered in backend.render_views(scene, recipe, config, scratch):
-                image, annotations = _write_view(partial, recipe, geometry, rendered, config, times)
-                image_records.append(image)
-                annotation_records += annotations
+        for scene_id in scene_ids:
+            if layout.scene_complete(out_dir, scene_id):
                 if on_view:
-                    on_view(scene_id, rendered.view_id)
-
-            start = time.perf_counter()
-            atomic.write_json(partial / layout.SCENE_RECORD,
-                              _scene_record(recipe, physics, gravity, image_records, annotation_records))
-            partial.rename(final_dir)
-            times.writing += time.perf_counter() - start
-            times.scenes += 1
-            all_images += image_records
-            all_annotations += annotation_records
-            removed += len(physics.removed)
-            targets.append(recipe.target_difficulty)
+                    for view_id in range(config.dataset.views_per_scene):
+                        on_view(scene_id, view_id)
+                continue
+            _generate_scene(scene_id, config, backend, scenes_root, scratch, times, on_view)
 
     start = time.perf_counter()
+    records = [layout.read_scene_record(out_dir, i) for i in scene_ids]
+    summary = finalize(out_dir, config, records, backend.blender_version(), times, shard)
+    times.writing += time.perf_counter() - start
+    return summary
+
+
+def finalize(out_dir: Path, config: Config, records: list[dict], blender_version: str, times: StageTimes,
+             shard: layout.Shard, extra: dict | None = None) -> GenerationSummary:
+    """Write annotations.json and manifest.json from the scenes' own records (generate and merge)."""
+    images = [im for r in records for im in r["images"]]
+    annotations = [a for r in records for a in r["annotations"]]
+    removed = sum(len(r["removed"]) for r in records)
     info = {"description": "binsynth synthetic bin-picking dataset", "version": generator.__version__,
             "seed": config.dataset.seed}
-    atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(all_images, all_annotations, info))
-    times.writing += time.perf_counter() - start
-    manifest = _manifest(config, backend.blender_version(), times, removed)
-    manifest["difficulty"] = _difficulty_report(config, targets, [im["difficulty"] for im in all_images])
+    atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(images, annotations, info))
+    manifest = _manifest(config, blender_version, times, removed)
+    manifest.update({"scenes": len(records), "views": len(images), "shard": shard.text(),
+                     "scene_ids": [r["scene_id"] for r in records]})
+    manifest["difficulty"] = _difficulty_report(config, [r["recipe"]["target_difficulty"] for r in records],
+                                                [im["difficulty"] for im in images])
+    manifest.update(extra or {})
     atomic.write_json(out_dir / layout.MANIFEST, manifest)
-    return GenerationSummary(out_dir, times.scenes, len(all_images), len(all_annotations), removed, times)
+    return GenerationSummary(out_dir, len(records), len(images), len(annotations), removed, times)
 
 
 def _manifest(config: Config, blender_version: str, times: StageTimes, removed: int) -> dict:

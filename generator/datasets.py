@@ -1,0 +1,171 @@
+"""Whole-dataset operations that need no Blender: merging shards and validating a dataset."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+from pycocotools import mask as mask_utils
+
+from generator.config import ConfigError, validate
+from generator.writers import layout
+from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+
+
+class DatasetError(RuntimeError):
+    """Shards that cannot be merged, or a dataset that cannot be read."""
+
+
+def _run(shard_dir: Path) -> dict:
+    try:
+        return json.loads((shard_dir / layout.RUN).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise DatasetError(f"{shard_dir}: not a binsynth dataset ({layout.RUN} missing or unreadable)") from None
+
+
+def _link_or_copy_tree(source: Path, target: Path) -> None:
+    """Hard links where the filesystem allows (shards are often on the same disk), else copies."""
+    target.mkdir(parents=True)
+    for item in source.iterdir():
+        try:
+            os.link(item, target / item.name)
+        except OSError:
+            shutil.copy2(item, target / item.name)
+
+
+def merge(out: Path, shard_dirs: list[Path]) -> dict:
+    """Merge shard outputs of one config into ``out``; returns {scenes, duplicates, missing}."""
+    from generator import pipeline
+
+    if not shard_dirs:
+        raise DatasetError("merge needs at least one shard directory")
+    runs = [_run(d) for d in shard_dirs]
+    first = runs[0]
+    for shard_dir, run in zip(shard_dirs[1:], runs[1:]):
+        if run["config"] != first["config"]:
+            raise DatasetError(f"{shard_dir}: made with a different config than {shard_dirs[0]}")
+        if run["binsynth_version"] != first["binsynth_version"]:
+            raise DatasetError(f"{shard_dir}: made by binsynth {run['binsynth_version']}, "
+                               f"{shard_dirs[0]} by {first['binsynth_version']}")
+    owner: dict[int, Path] = {}
+    duplicates = []
+    for shard_dir in shard_dirs:
+        for scene_dir in sorted((shard_dir / layout.SCENES).glob("[0-9]" * 6)):
+            if not (scene_dir / layout.SCENE_RECORD).is_file():
+                continue
+            scene_id = int(scene_dir.name)
+            if scene_id in owner:
+                duplicates.append(scene_id)
+            owner.setdefault(scene_id, shard_dir)
+    if duplicates:
+        raise DatasetError(f"scenes {sorted(set(duplicates))[:10]} appear in more than one shard")
+    try:
+        config = validate(first["config"], str(shard_dirs[0] / layout.RUN))
+    except ConfigError as exc:
+        raise DatasetError(str(exc)) from None
+    missing = sorted(set(range(config.dataset.scenes)) - set(owner))
+
+    merged_shard = layout.Shard(0, 1)
+    run = layout.run_record(first["config"], merged_shard, first["binsynth_version"])
+    layout.prepare_output_dir(out, overwrite=False, run=run)
+    for scene_id in sorted(owner):
+        name = layout.scene_dir_name(scene_id)
+        _link_or_copy_tree(owner[scene_id] / layout.SCENES / name, out / layout.SCENES / name)
+    shutil.copy2(shard_dirs[0] / layout.CONFIG, out / layout.CONFIG)
+    blender = json.loads((shard_dirs[0] / layout.MANIFEST).read_text(encoding="utf-8"))["blender_version"] \
+        if (shard_dirs[0] / layout.MANIFEST).is_file() else "unknown"
+    records = [layout.read_scene_record(out, i) for i in sorted(owner)]
+    pipeline.finalize(out, config, records, blender, pipeline.StageTimes(), merged_shard,
+                      extra={"merged_from": [str(d) for d in shard_dirs], "missing_scenes": missing})
+    return {"scenes": len(owner), "missing": missing}
+
+
+def validate_dataset(root: Path) -> list[str]:
+    """Every problem found (files present and decodable, ids consistent, SPEC invariants); [] if none."""
+    problems: list[str] = []
+    for name in (layout.MARKER, layout.RUN, layout.CONFIG, layout.MANIFEST, layout.ANNOTATIONS):
+        if not (root / name).is_file():
+            problems.append(f"{name}: missing")
+    try:
+        coco = json.loads((root / layout.ANNOTATIONS).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        return problems + [f"{layout.ANNOTATIONS}: unreadable ({exc.__class__.__name__}: {exc})"]
+    for partial in (root / layout.SCENES).glob("*" + layout.PARTIAL_SUFFIX):
+        problems.append(f"{partial.relative_to(root)}: unfinished scene left behind")
+
+    images = {im["id"]: im for im in coco.get("images", [])}
+    if len(images) != len(coco.get("images", [])):
+        problems.append("images: duplicate ids")
+    ann_ids = [a["id"] for a in coco.get("annotations", [])]
+    if len(set(ann_ids)) != len(ann_ids):
+        problems.append("annotations: duplicate ids")
+    categories = {c["id"] for c in coco.get("categories", [])}
+    by_image: dict[int, list] = {}
+    for ann in coco.get("annotations", []):
+        if ann["image_id"] not in images:
+            problems.append(f"annotation {ann['id']}: unknown image_id {ann['image_id']}")
+            continue
+        if ann["category_id"] not in categories:
+            problems.append(f"annotation {ann['id']}: unknown category_id {ann['category_id']}")
+        by_image.setdefault(ann["image_id"], []).append(ann)
+
+    scene_ids = set()
+    for image in images.values():
+        scene_ids.add(image["scene_id"])
+        problems += _check_image(root, image, by_image.get(image["id"], []))
+    for scene_id in sorted(scene_ids):
+        try:
+            record = layout.read_scene_record(root, scene_id)
+        except (OSError, ValueError):
+            problems.append(f"scene {scene_id}: {layout.SCENE_RECORD} missing or unreadable")
+            continue
+        listed = sorted(a["id"] for a in record["annotations"])
+        present = sorted(a["id"] for im in record["images"] for a in by_image.get(im["id"], []))
+        if listed != present:
+            problems.append(f"scene {scene_id}: annotations differ between {layout.SCENE_RECORD} and "
+                            f"{layout.ANNOTATIONS}")
+    return problems
+
+
+def _check_image(root: Path, image: dict, annotations: list[dict]) -> list[str]:
+    label = f"image {image['id']}"
+    shape = (image["height"], image["width"])
+    try:
+        rgb = read_rgb_png(root / image["file_name"])
+        depth = read_depth_exr(root / image["depth_file"])
+        instance = read_instance_png(root / image["instance_file"])
+    except Exception as exc:  # any decoder failure is a problem to report, not a crash
+        return [f"{label}: a file is missing or does not decode ({exc.__class__.__name__})"]
+    problems = []
+    if rgb is None or instance is None or rgb.shape[:2] != shape or depth.shape != shape or instance.shape != shape:
+        return [f"{label}: image files missing, undecodable or not {shape[1]}x{shape[0]}"]
+    if not np.isfinite(depth).all() or (depth < 0).any():
+        problems.append(f"{label}: depth has negative or non-finite values")
+    for ann in annotations:
+        where = f"{label} annotation {ann['id']}"
+        try:
+            visible = mask_utils.decode(ann["segmentation"]).astype(bool)
+        except Exception:
+            problems.append(f"{where}: segmentation does not decode")
+            continue
+        if visible.shape != shape or not np.array_equal(visible, instance == ann["instance_id"]):
+            problems.append(f"{where}: mask differs from the instance map")
+            continue
+        if ann["area"] != int(visible.sum()):
+            problems.append(f"{where}: area differs from the mask")
+        if "amodal_segmentation" in ann:
+            amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
+            if (visible & ~amodal).any():
+                problems.append(f"{where}: visible mask is not inside the amodal mask")
+        if not 0.0 <= ann.get("occlusion", 0.0) <= 1.0:
+            problems.append(f"{where}: occlusion outside [0, 1]")
+    n = len(image.get("annotation_ids", []))
+    matrix = np.asarray(image.get("relation_matrix", []), dtype=int).reshape(n, n) if n else np.zeros((0, 0), int)
+    if not np.array_equal(matrix, -matrix.T):
+        problems.append(f"{label}: relation matrix is not antisymmetric")
+    if sorted(image.get("annotation_ids", [])) != sorted(a["id"] for a in annotations):
+        problems.append(f"{label}: annotation_ids differ from its annotations")
+    return problems
