@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 
 from generator.config import ConfigError, describe_defaults, load_config
-from generator.records import SceneError
 from generator.datasets import DatasetError
+from generator.records import SceneError
 from generator.writers.layout import OutputError, Shard
 
 
@@ -22,7 +22,7 @@ def _parser() -> argparse.ArgumentParser:
 
     gen = sub.add_parser("generate", help="render a dataset from a YAML config")
     gen.add_argument("--config", required=True, type=Path, help="YAML file (see render_configs/)")
-    gen.add_argument("--out", required=True, type=Path, help="output directory (must be new or empty)")
+    gen.add_argument("--out", required=True, type=Path, help="output directory: new, empty, or an interrupted run of this same command")
     gen.add_argument("--scenes", type=int, help="override dataset.scenes")
     gen.add_argument("--views", type=int, help="override dataset.views_per_scene")
     gen.add_argument("--seed", type=int, help="override dataset.seed")
@@ -30,6 +30,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="override any config field (YAML value), repeatable")
     gen.add_argument("--shard", default="0/1", metavar="I/N",
                      help="generate only shard I of N (scenes whose index is I modulo N); default 0/1")
+    gen.add_argument("--workers", type=int, default=1, help="Blender processes to run on this machine (default 1)")
     gen.add_argument("--overwrite", action="store_true", help="replace an existing binsynth dataset in --out")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -43,15 +44,53 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--iou-type", choices=("segm", "bbox"), default="segm")
     ev.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
+    worker = sub.add_parser("worker", help=argparse.SUPPRESS)  # internal: one process of --workers
+    worker.add_argument("--out", required=True, type=Path)
+    worker.add_argument("--scenes", required=True)
+    worker.add_argument("--threads", type=int, default=0)
+
     merge = sub.add_parser("merge", help="merge shard outputs of one config into one dataset")
     merge.add_argument("out", type=Path, help="new output directory")
     merge.add_argument("shards", type=Path, nargs="+", help="shard output directories")
+
+    cluster = sub.add_parser("ray-submit", help="run a config's shards as tasks on a Ray cluster, then merge")
+    cluster.add_argument("--config", required=True, type=Path)
+    cluster.add_argument("--out", required=True, type=Path, help="shared directory for the shard outputs")
+    cluster.add_argument("--num-shards", required=True, type=int)
+    cluster.add_argument("--address", help="Ray cluster address ('auto' to join the local one); "
+                                           "default: start a Ray instance on this machine")
+    cluster.add_argument("--retries", type=int, default=2, help="retries per failed shard (default 2)")
+    cluster.add_argument("--cpus-per-shard", type=float, default=2.0)
+    cluster.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    cluster.add_argument("--merge", type=Path, help="merge the finished shards into this new directory")
+
+    report = sub.add_parser("report", help="one HTML page with plots of a dataset")
+    report.add_argument("dataset", type=Path)
+    report.add_argument("--out", type=Path, help="where to write (default: DATASET/report)")
 
     check = sub.add_parser("validate", help="check a dataset's files, ids and label invariants")
     check.add_argument("dataset", type=Path)
 
     sub.add_parser("config-docs", help="print every config field with its default and meaning")
     return parser
+
+
+def _worker(args) -> int:
+    from generator import pipeline
+    from generator.blender import backend
+    from generator.workers import PROGRESS_PREFIX
+
+    config = load_config(args.out / "config.yaml")
+    if args.threads and not config.render.threads:
+        config = config.model_copy(update={"render": config.render.model_copy(update={"threads": args.threads})})
+    print(f"binsynth-blender {backend.blender_version()}", flush=True)
+
+    def on_view(scene_id: int, view_id: int) -> None:
+        print(f"{PROGRESS_PREFIX}{scene_id} {view_id}", flush=True)
+
+    pipeline.generate_scenes(config, args.out, [int(i) for i in args.scenes.split(",")], pipeline.StageTimes(),
+                             on_view)
+    return 0
 
 
 def _merge(args) -> int:
@@ -62,6 +101,36 @@ def _merge(args) -> int:
     if result["missing"]:
         print(f"binsynth: warning: scenes missing from the shards: {result['missing'][:20]}"
               f"{' ...' if len(result['missing']) > 20 else ''}", file=sys.stderr)
+    return 0
+
+
+def _ray_submit(args) -> int:
+    from generator.distributed import DistributedError, run_on_ray
+
+    load_config(args.config, args.overrides)  # refuse a bad config before any cluster work
+    if args.num_shards < 1:
+        raise UsageError(f"--num-shards {args.num_shards}: must be at least 1")
+    try:
+        dirs = run_on_ray(args.config, args.out, args.num_shards, address=args.address, retries=args.retries,
+                          cpus_per_shard=args.cpus_per_shard, overrides=args.overrides,
+                          on_done=lambda d: print(f"shard done: {d}", flush=True))
+    except DistributedError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"{len(dirs)} shards finished under {args.out}")
+    if args.merge:
+        from generator.datasets import merge
+
+        result = merge(args.merge, dirs)
+        print(f"merged {result['scenes']} scenes into {args.merge}")
+    return 0
+
+
+def _report(args) -> int:
+    from generator.writers.report import write_report
+
+    if not (args.dataset / "annotations.json").is_file():
+        raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
+    print(f"wrote {write_report(args.dataset, args.out)}")
     return 0
 
 
@@ -126,6 +195,8 @@ def _generate(args) -> int:
         shard = Shard.parse(args.shard)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be at least 1")
 
     from tqdm import tqdm
 
@@ -142,7 +213,8 @@ def _generate(args) -> int:
         bars[0].update(1)
 
     try:
-        summary = pipeline.generate(config, args.out, overwrite=args.overwrite, shard=shard, on_view=on_view)
+        summary = pipeline.generate(config, args.out, overwrite=args.overwrite, shard=shard, workers=args.workers,
+                                    on_view=on_view)
     finally:
         for bar in bars:
             bar.close()
@@ -151,21 +223,18 @@ def _generate(args) -> int:
     return 0
 
 
+def _config_docs(args) -> int:
+    print(describe_defaults())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "worker": _worker,
+                "merge": _merge, "ray-submit": _ray_submit, "report": _report, "validate": _validate,
+                "config-docs": _config_docs}
     try:
-        if args.command == "generate":
-            return _generate(args)
-        if args.command == "preview":
-            return _preview(args)
-        if args.command == "evaluate":
-            return _evaluate(args)
-        if args.command == "merge":
-            return _merge(args)
-        if args.command == "validate":
-            return _validate(args)
-        print(describe_defaults())
-        return 0
+        return commands[args.command](args)
     except ConfigError as exc:
         print(f"binsynth: config error: {exc}", file=sys.stderr)
         return 2

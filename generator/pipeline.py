@@ -143,6 +143,7 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
     scene, physics, build_s = backend.build_and_drop(recipe, config)
     times.scene_build += build_s
     times.physics += physics.seconds
+    first_view = times.views
     image_records, annotation_records = [], []
     meshes = _world_meshes(recipe, physics)
     geometry = (meshes, recipe.bin.mesh())
@@ -159,6 +160,12 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
             on_view(scene_id, rendered.view_id)
 
     start = time.perf_counter()
+    # Timings vary from run to run, so they live apart from the deterministic scene record.
+    atomic.write_json(partial / layout.SCENE_TIMING, {
+        "build_s": round(build_s, 4), "physics_s": round(physics.seconds, 4),
+        "render_s_per_view": [round(t, 4) for t in times.render_per_view[first_view:]],
+        "labels_s_per_view": [round(t, 4) for t in times.labels_per_view[first_view:]],
+    })
     atomic.write_json(partial / layout.SCENE_RECORD,
                       _scene_record(recipe, physics, gravity, image_records, annotation_records))
     atomic.fsync_dir(partial)
@@ -169,12 +176,13 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
 
 
 def generate(config: Config, out_dir: Path, *, overwrite: bool = False, shard: layout.Shard = layout.Shard(0, 1),
-             on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
+             workers: int = 1, on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
     """Generate the scenes of ``shard`` of the dataset described by ``config`` into ``out_dir``.
 
     Running it again on an interrupted output directory (same config and shard) keeps the
     finished scenes, redoes the partial one and finishes the run; the result equals an
-    uninterrupted run. ``on_view(scene_id, view_id)`` is called for every view on disk.
+    uninterrupted run. With ``workers`` > 1 the scenes are shared among that many Blender
+    processes. ``on_view(scene_id, view_id)`` is called for every view on disk.
     """
     out_dir = Path(out_dir)
     times = StageTimes()
@@ -182,25 +190,40 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False, shard: l
     run = layout.run_record(config.to_dict(), shard, generator.__version__)
     layout.prepare_output_dir(out_dir, overwrite, run)
     atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
-    from generator.blender import backend  # imports bpy: only once the inputs are known to be good
-
-    times.startup = time.perf_counter() - start
     scene_ids = shard.scene_ids(config.dataset.scenes)
-    scenes_root = out_dir / layout.SCENES
-    with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
-        for scene_id in scene_ids:
-            if layout.scene_complete(out_dir, scene_id):
-                if on_view:
-                    for view_id in range(config.dataset.views_per_scene):
-                        on_view(scene_id, view_id)
-                continue
-            _generate_scene(scene_id, config, backend, scenes_root, scratch, times, on_view)
+    todo = []
+    for scene_id in scene_ids:
+        if not layout.scene_complete(out_dir, scene_id):
+            todo.append(scene_id)
+        elif on_view:
+            for view_id in range(config.dataset.views_per_scene):
+                on_view(scene_id, view_id)
+    times.startup = time.perf_counter() - start
+    if workers > 1:
+        from generator import workers as worker_pool
+
+        blender_version = worker_pool.run_workers(out_dir, todo, workers, on_view)
+    else:
+        from generator.blender import backend  # imports bpy: only once the inputs are known to be good
+
+        generate_scenes(config, out_dir, todo, times, on_view)
+        blender_version = backend.blender_version()
 
     start = time.perf_counter()
     records = [layout.read_scene_record(out_dir, i) for i in scene_ids]
-    summary = finalize(out_dir, config, records, backend.blender_version(), times, shard)
+    summary = finalize(out_dir, config, records, blender_version, times, shard)
     times.writing += time.perf_counter() - start
     return summary
+
+
+def generate_scenes(config: Config, out_dir: Path, scene_ids: list[int], times: StageTimes,
+                    on_view: Callable[[int, int], None] | None = None) -> None:
+    """Generate the given scenes into a prepared output directory (one Blender process)."""
+    from generator.blender import backend
+
+    with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
+        for scene_id in scene_ids:
+            _generate_scene(scene_id, config, backend, out_dir / layout.SCENES, scratch, times, on_view)
 
 
 def finalize(out_dir: Path, config: Config, records: list[dict], blender_version: str, times: StageTimes,

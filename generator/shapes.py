@@ -172,7 +172,7 @@ def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.T
     return mesh.copy(), [p.copy() for p in parts]
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=64)  # a scene's objects (reused by recipe, physics, labels); bounded for long runs
 def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, list[np.ndarray]]:
     dimensions = dict(dimensions)
     mesh = SHAPES[shape](**dimensions)

@@ -154,3 +154,30 @@ def test_validate_catches_a_deleted_image_a_truncated_json_and_a_corrupted_mask(
     assert result.returncode == 1
     assert f"annotation {target['id']}: mask differs from the instance map" in result.stdout
     assert json.loads((single_run / "annotations.json").read_text())  # the original is untouched
+
+
+def test_two_workers_give_the_same_dataset_as_one(tmp_path, small_config, single_run):
+    out = tmp_path / "ds"
+    cli("generate", "--config", small_config, "--out", out, "--workers", "2", "--quiet")
+    assert (out / "annotations.json").read_bytes() == (single_run / "annotations.json").read_bytes()
+    assert read_json(out / "manifest.json")["blender_version"].startswith("5.0")
+
+
+def test_ray_runs_shards_on_a_local_instance_and_merges_them(tmp_path, small_config, single_run):
+    merged = tmp_path / "merged"
+    result = cli("ray-submit", "--config", small_config, "--out", tmp_path / "shards", "--num-shards", "2",
+                 "--cpus-per-shard", "1", "--merge", merged)
+    assert result.stdout.count("shard done:") == 2
+    assert (merged / "annotations.json").read_bytes() == (single_run / "annotations.json").read_bytes()
+
+
+def test_report_page_shows_the_dataset(tmp_path, single_run):
+    out = tmp_path / "report"
+    result = cli("report", single_run, "--out", out)
+    page = (out / "index.html").read_text()
+    coco = read_json(single_run / "annotations.json")
+    assert f"<th>images</th><td>{len(coco['images'])}</td>" in page
+    for plot in ("objects_per_class.png", "difficulty.png", "occlusion.png", "layers.png", "render_time.png"):
+        assert (out / plot).stat().st_size > 1000 and plot in page
+    assert (out / "previews" / "contact_sheet.png").is_file()
+    assert "wrote" in result.stdout

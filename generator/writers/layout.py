@@ -16,6 +16,7 @@ MANIFEST = "manifest.json"
 CONFIG = "config.yaml"
 SCENES = "scenes"
 SCENE_RECORD = "scene.json"
+SCENE_TIMING = "timing.json"
 PARTIAL_SUFFIX = ".partial"
 
 
