@@ -1,8 +1,8 @@
 """Benchmark: masks and layout labels of one 1280x720 view with 30 objects vs its Cycles render.
 
 Prints one JSON line: render seconds (default render settings), label seconds (visible, unoccluded
-and amodal masks, occlusion edges, relation matrix, layers, difficulty, RLE encoding) and their
-ratio; plus the gravity layout of the scene.
+and amodal masks, occlusion edges, relation matrix, layers, difficulty, keypoints, poses, RLE
+encoding) and their ratio; plus the gravity layout of the scene.
 
     .venv/bin/python bench/bench_labels.py
 """
@@ -41,18 +41,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         rendered = next(iter(backend.render_views(scene, recipe, config, scratch)))
     view = recipe.views[0]
-    categories = {i.instance_id: i.category_id for i in recipe.objects}
 
     start = time.perf_counter()
-    meshes = pipeline._world_meshes(recipe, physics)
-    bin_mesh = recipe.bin.mesh()
+    meshes, bin_mesh, objects = pipeline.scene_geometry(recipe, physics)
     scene_setup = time.perf_counter() - start
     runs = []
     for _ in range(3):
         start = time.perf_counter()
         masks = view_masks(rendered.instance_map, meshes, bin_mesh, view.intrinsics.K, view.T_cam_from_world)
-        labels = label_view(rendered.instance_map, masks, categories, config.dataset.min_visible_pixels,
-                            config.labels)
+        labels = label_view(rendered.instance_map, rendered.depth, masks, objects, view.intrinsics.K,
+                            view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels)
         runs.append(time.perf_counter() - start)
     start = time.perf_counter()
     b = recipe.bin

@@ -199,6 +199,8 @@ class LabelsConfig(Section):
     fragment_min_pixels: int = Field(20, ge=1, description="a visible piece counts as a fragment from this size")
     fragment_min_fraction: float = Field(0.05, ge=0, le=1, description="... and from this share of |V|")
     level1_layer_limit: int = Field(2, ge=1, le=4, description="difficulty 1 needs every layer below this")
+    keypoint_depth_tol_m: float = Field(0.01, gt=0, description="a keypoint is visible (v=2) when the rendered "
+                                                                "depth at its pixel is within this of its own")
 
 
 class Config(Section):

@@ -89,25 +89,30 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
     }
 
 
-def _world_meshes(recipe: SceneRecipe, physics: PhysicsResult) -> dict:
-    """The kept objects' meshes at their final poses, keyed by instance_id."""
-    meshes = {}
+def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult) -> tuple[dict, object, dict]:
+    """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id.
+
+    objects maps instance_id to (category_id, T_world_from_object, (K, 3) keypoints in the object frame).
+    """
+    meshes, objects = {}, {}
     for inst in recipe.objects:
         if inst.instance_id in physics.poses:
+            pose = physics.poses[inst.instance_id]
             mesh = inst.mesh()
-            mesh.apply_transform(physics.poses[inst.instance_id])
+            mesh.apply_transform(pose)
             meshes[inst.instance_id] = mesh
-    return meshes
+            objects[inst.instance_id] = (inst.category_id, pose, inst.keypoints()[1])
+    return meshes, recipe.bin.mesh(), objects
 
 
 def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered: RenderedView, config: Config,
                 times: StageTimes) -> tuple[dict, list]:
     view = recipe.views[rendered.view_id]
     start = time.perf_counter()
-    meshes, bin_mesh = geometry
+    meshes, bin_mesh, objects = geometry
     masks = view_masks(rendered.instance_map, meshes, bin_mesh, view.intrinsics.K, view.T_cam_from_world)
-    labels = label_view(rendered.instance_map, masks, {i.instance_id: i.category_id for i in recipe.objects},
-                        config.dataset.min_visible_pixels, config.labels)
+    labels = label_view(rendered.instance_map, rendered.depth, masks, objects, view.intrinsics.K,
+                        view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels)
     files = layout.view_files(recipe.scene_id, view.view_id)
     image = coco.image_record(recipe, view, files, labels)
     annotations = coco.annotation_records(recipe, view, labels)
@@ -145,8 +150,8 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
     times.physics += physics.seconds
     first_view = times.views
     image_records, annotation_records = [], []
-    meshes = _world_meshes(recipe, physics)
-    geometry = (meshes, recipe.bin.mesh())
+    geometry = scene_geometry(recipe, physics)
+    meshes = geometry[0]
     start = time.perf_counter()
     b = recipe.bin
     gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,

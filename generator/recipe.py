@@ -15,7 +15,7 @@ from generator import shapes
 from generator.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
 from generator.config import Config
 from generator.templates import (
-    MaterialParams, build_collision_parts, build_mesh, load_template, sample_dimensions, sample_material,
+    MaterialParams, build_collision_parts, build_keypoints, build_mesh, load_template, sample_dimensions, sample_material,
 )
 
 
@@ -59,6 +59,10 @@ class ObjectInstance:
 
     def collision_parts(self):
         return build_collision_parts(self.template, self.dimensions)
+
+    def keypoints(self):
+        """(names, (K, 3) points) in the object frame."""
+        return build_keypoints(self.template, self.dimensions)
 
 
 @dataclass(frozen=True)

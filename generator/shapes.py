@@ -157,6 +157,118 @@ def _bowl_parts(radius_m: float, height_m: float, wall_m: float) -> list[np.ndar
 COLLISION_PARTS: dict[str, Callable[..., list[np.ndarray]]] = {"mug": _mug_parts, "bowl": _bowl_parts}
 
 
+# --- semantic keypoints (SPEC 6), in the builder's frame before re-centring --------------------
+# Each shape names its points, a skeleton over them and, per symmetry, the permutation of the
+# points it induces ("continuous" marks a rotational symmetry about z of any angle).
+
+def _box_keypoints(length_m, width_m, height_m):
+    hx, hy, hz = length_m / 2, width_m / 2, height_m / 2
+    corners = [(f"corner_{'+' if sx > 0 else '-'}x{'+' if sy > 0 else '-'}y{'+' if sz > 0 else '-'}z",
+                (sx * hx, sy * hy, sz * hz)) for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)]
+    return corners + [("top_center", (0.0, 0.0, hz)), ("bottom_center", (0.0, 0.0, -hz))]
+
+
+def _ring(prefix: str, radius: float, z: float):
+    return [(f"{prefix}_{name}", (x * radius, y * radius, z))
+            for name, x, y in (("+x", 1, 0), ("+y", 0, 1), ("-x", -1, 0), ("-y", 0, -1))]
+
+
+def _cylinder_keypoints(radius_m, height_m):
+    h = height_m / 2
+    return [("top_center", (0.0, 0.0, h)), ("bottom_center", (0.0, 0.0, -h))] + \
+        _ring("top_rim", radius_m, h) + _ring("bottom_rim", radius_m, -h)
+
+
+def _bottle_keypoints(radius_m, height_m, neck_radius_m):
+    return [("base_center", (0.0, 0.0, 0.0)), ("cap_top", (0.0, 0.0, height_m)),
+            ("neck_base", (0.0, 0.0, 0.82 * height_m))] + _ring("shoulder", radius_m, 0.62 * height_m)
+
+
+def _mug_keypoints(radius_m, height_m, wall_m):
+    handle_r = 0.32 * height_m
+    centre = np.array([radius_m - 0.25 * handle_r, 0.0, 0.5 * height_m])
+    def on_handle(deg):
+        a = math.radians(deg)
+        return tuple(float(c) for c in centre + handle_r * np.array([math.cos(a), 0.0, math.sin(a)]))
+    return [("base_center", (0.0, 0.0, 0.0)), ("rim_center", (0.0, 0.0, height_m))] + \
+        _ring("rim", radius_m, height_m) + \
+        [("handle_top", on_handle(75)), ("handle_outer", on_handle(0)), ("handle_bottom", on_handle(-75))]
+
+
+def _bowl_keypoints(radius_m, height_m, wall_m):
+    return [("base_center", (0.0, 0.0, 0.0)), ("inner_bottom", (0.0, 0.0, min(wall_m, 0.3 * height_m)))] + \
+        _ring("rim", radius_m, height_m)
+
+
+def _ellipsoid_keypoints(radius_x_m, radius_y_m, radius_z_m):
+    return [("top", (0.0, 0.0, radius_z_m)), ("bottom", (0.0, 0.0, -radius_z_m)),
+            ("+x", (radius_x_m, 0.0, 0.0)), ("+y", (0.0, radius_y_m, 0.0)),
+            ("-x", (-radius_x_m, 0.0, 0.0)), ("-y", (0.0, -radius_y_m, 0.0))]
+
+
+KEYPOINTS: dict[str, Callable[..., list]] = {
+    "box": _box_keypoints, "cylinder": _cylinder_keypoints, "bottle": _bottle_keypoints,
+    "mug": _mug_keypoints, "bowl": _bowl_keypoints, "ellipsoid": _ellipsoid_keypoints,
+}
+_RING_EDGES = [("+x", "+y"), ("+y", "-x"), ("-x", "-y"), ("-y", "+x")]
+
+
+def keypoint_skeleton(shape: str, names: list[str]) -> list[tuple[str, str]]:
+    """Edges between named keypoints: box edges, rim rings with their centres, axes."""
+    if shape == "box":
+        corners = [n for n in names if n.startswith("corner_")]
+        return [(a, b) for i, a in enumerate(corners) for b in corners[i + 1:]
+                if sum(x != y for x, y in zip(a[7:], b[7:])) == 1]
+    edges = []
+    for prefix in sorted({n.rsplit("_", 1)[0] for n in names if n[-2:] in ("+x", "+y", "-x", "-y") and "_" in n}):
+        edges += [(f"{prefix}_{a}", f"{prefix}_{b}") for a, b in _RING_EDGES]
+    axis = {"cylinder": ("top_center", "bottom_center"), "bottle": ("base_center", "cap_top"),
+            "mug": ("base_center", "rim_center"), "bowl": ("base_center", "inner_bottom"),
+            "ellipsoid": ("top", "bottom")}[shape]
+    edges.append(axis)
+    if shape == "mug":
+        edges += [("handle_top", "handle_outer"), ("handle_outer", "handle_bottom")]
+    if shape == "ellipsoid":
+        edges += [(a, b) for a, b in _RING_EDGES]
+    return edges
+
+
+def keypoint_symmetries(shape: str, names: list[str]) -> dict[str, list[int] | str]:
+    """Symmetry name -> keypoint permutation (index i moves to perm[i]), or "continuous"."""
+    def rotate(mapping) -> list[int]:
+        return [names.index(mapping(n)) for n in names]
+
+    flip_z = {"+x": "+x", "-x": "-x", "+y": "-y", "-y": "+y"}
+
+    def rot_x_180(n: str) -> str:  # (x, y, z) -> (x, -y, -z)
+        if n.startswith("corner_"):
+            return f"corner_{n[7:9]}{'-' if n[9] == '+' else '+'}y{'-' if n[11] == '+' else '+'}z"
+        swaps = {"top_center": "bottom_center", "bottom_center": "top_center", "top": "bottom", "bottom": "top"}
+        if n in swaps:
+            return swaps[n]
+        prefix, _, side = n.rpartition("_")
+        prefix = {"top_rim": "bottom_rim", "bottom_rim": "top_rim"}.get(prefix, prefix)
+        return f"{prefix}_{flip_z[side]}" if prefix else flip_z[side]
+
+    def rot_z_180(n: str) -> str:  # (x, y, z) -> (-x, -y, z)
+        if n.startswith("corner_"):
+            return f"corner_{'-' if n[7] == '+' else '+'}x{'-' if n[9] == '+' else '+'}y{n[11]}z"
+        prefix, _, side = n.rpartition("_")
+        if side in ("+x", "-x", "+y", "-y"):
+            opposite = {"+x": "-x", "-x": "+x", "+y": "-y", "-y": "+y"}[side]
+            return f"{prefix}_{opposite}" if prefix else opposite
+        return n
+
+    if shape == "box":
+        return {"rot_z_180": rotate(rot_z_180), "rot_x_180": rotate(rot_x_180),
+                "rot_y_180": rotate(lambda n: rot_x_180(rot_z_180(n)))}
+    if shape in ("cylinder", "ellipsoid"):
+        return {"rot_z": "continuous", "rot_x_180": rotate(rot_x_180)}
+    if shape in ("bottle", "bowl"):
+        return {"rot_z": "continuous"}
+    return {}  # the mug's handle breaks every rotation
+
+
 def shape_parameters(shape: str) -> list[str]:
     import inspect
 
@@ -168,18 +280,26 @@ def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.T
 
     The parts list is empty for shapes that collide as the convex hull of the whole mesh.
     """
-    mesh, parts = _cached_geometry(shape, tuple(sorted(dimensions.items())))
+    mesh, parts, _ = _cached_geometry(shape, tuple(sorted(dimensions.items())))
     return mesh.copy(), [p.copy() for p in parts]
 
 
+def object_keypoints(shape: str, dimensions: dict[str, float]) -> tuple[list[str], np.ndarray]:
+    """(names, (K, 3) points) in the object frame of ``object_geometry`` (origin at the centre of mass)."""
+    _, _, (names, points) = _cached_geometry(shape, tuple(sorted(dimensions.items())))
+    return list(names), points.copy()
+
+
 @lru_cache(maxsize=64)  # a scene's objects (reused by recipe, physics, labels); bounded for long runs
-def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, list[np.ndarray]]:
+def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, list[np.ndarray], tuple]:
     dimensions = dict(dimensions)
     mesh = SHAPES[shape](**dimensions)
     centre = mesh.center_mass if mesh.is_volume else mesh.bounds.mean(axis=0)
     mesh.apply_translation(-centre)
     parts = [p - centre for p in COLLISION_PARTS[shape](**dimensions)] if shape in COLLISION_PARTS else []
-    return mesh, parts
+    named = KEYPOINTS[shape](**dimensions)
+    keypoints = ([n for n, _ in named], np.array([p for _, p in named], dtype=float) - centre)
+    return mesh, parts, keypoints
 
 
 def object_mesh(shape: str, dimensions: dict[str, float]) -> trimesh.Trimesh:

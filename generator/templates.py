@@ -111,6 +111,20 @@ def build_mesh(template_name: str, dimensions: dict[str, float]) -> trimesh.Trim
     return shapes.object_mesh(load_template(template_name).shape, dimensions)
 
 
+def build_keypoints(template_name: str, dimensions: dict[str, float]) -> tuple[list[str], np.ndarray]:
+    return shapes.object_keypoints(load_template(template_name).shape, dimensions)
+
+
+def keypoint_schema(template: ObjectTemplate) -> dict:
+    """COCO category fields: keypoint names, 1-based skeleton, symmetries as permutations."""
+    names, _ = shapes.object_keypoints(template.shape, {k: lo for k, (lo, _) in template.dimensions.items()})
+    return {
+        "keypoints": names,
+        "skeleton": [[names.index(a) + 1, names.index(b) + 1] for a, b in shapes.keypoint_skeleton(template.shape, names)],
+        "symmetries": shapes.keypoint_symmetries(template.shape, names),
+    }
+
+
 def build_collision_parts(template_name: str, dimensions: dict[str, float]) -> list[trimesh.Trimesh]:
     """Convex collision pieces in the object frame; empty when the whole mesh's hull is used."""
     template = load_template(template_name)

@@ -291,3 +291,55 @@ def test_difficulty_mix_is_steered_and_reported(tmp_path):
         assert (image["difficulty"] >= 4) == (len(set(categories)) < len(categories))
         if scene["recipe"]["target_difficulty"] <= 3:  # steered to unique classes
             assert image["difficulty"] <= 3
+
+
+def test_pose_and_keypoints_agree_with_the_render(dataset):
+    from generator.labels.raster import rasterize_depth
+    from generator.templates import build_keypoints
+
+    coco = read_json(dataset / "annotations.json")
+    categories = {c["id"]: c for c in coco["categories"]}
+    images = {im["id"]: im for im in coco["images"]}
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    counts = {0: 0, 1: 0, 2: 0}
+    behind = hidden_on_own_surface = 0
+    for ann in coco["annotations"]:
+        image = images[ann["image_id"]]
+        scene = scenes[image["scene_id"]]
+        recipe_obj = next(o for o in scene["recipe"]["objects"] if o["instance_id"] == ann["instance_id"])
+        names, points = build_keypoints(recipe_obj["template"], recipe_obj["dimensions"])
+        assert categories[ann["category_id"]]["keypoints"] == names
+        K = np.array(image["camera"]["K"])
+        R, t = np.array(ann["pose"]["R"]), np.array(ann["pose"]["t"])
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+        # the pose puts the model where the amodal mask is
+        mesh = build_mesh(recipe_obj["template"], recipe_obj["dimensions"])
+        silhouette = np.isfinite(rasterize_depth(mesh.vertices @ R.T + t, mesh.faces, K, image["width"],
+                                                 image["height"]))
+        amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
+        assert (silhouette & amodal).sum() / (silhouette | amodal).sum() > 0.98
+        # keypoints: projected with pose and K; v=2 lies on the visible mask at the rendered depth
+        depth = read_depth_exr(dataset / image["depth_file"])
+        instance = read_instance_png(dataset / image["instance_file"])
+        cam = points @ R.T + t
+        on_surface = np.abs(trimesh.proximity.signed_distance(mesh, points)) < 1e-3
+        triplets = np.array(ann["keypoints"]).reshape(-1, 3)
+        assert ann["num_keypoints"] == int((triplets[:, 2] > 0).sum())
+        for (x, y, v), p, surface in zip(triplets, cam, on_surface):
+            counts[int(v)] += 1
+            if v == 0:
+                assert x == 0 and y == 0
+                continue
+            u = K[0, 0] * p[0] / p[2] + K[0, 2]
+            w = K[1, 1] * p[1] / p[2] + K[1, 2]
+            assert abs(u - x) < 1e-2 and abs(w - y) < 1e-2
+            row, col = int(y), int(x)
+            if v == 2:
+                assert instance[row, col] == ann["instance_id"] and abs(depth[row, col] - p[2]) <= 0.01
+            else:  # hidden: another object is seen there, or a surface nearer than the point
+                assert instance[row, col] != ann["instance_id"] or abs(depth[row, col] - p[2]) > 0.01
+                if surface and instance[row, col] == ann["instance_id"]:
+                    behind += depth[row, col] < p[2]
+                    hidden_on_own_surface += 1
+    assert counts[2] > 0 and counts[1] > 0
+    assert behind >= 0.9 * hidden_on_own_surface  # self-occluded points lie behind the visible surface

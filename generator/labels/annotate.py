@@ -8,6 +8,7 @@ import numpy as np
 
 from generator.config import LabelsConfig
 from generator.labels import layout
+from generator.labels.keypoints import keypoint_triplets, pose_record
 from generator.labels.instances import VisibleInstance, coco_bbox, encode_rle, visible_instances
 from generator.labels.masks import ObjectMasks
 
@@ -23,6 +24,9 @@ class ObjectLabels:
     complete: bool
     num_fragments: int
     truncated: bool
+    keypoints: list[float]
+    num_keypoints: int
+    pose: dict
 
 
 @dataclass(frozen=True)
@@ -33,22 +37,29 @@ class ViewLabels:
     difficulty: int
 
 
-def label_view(instance_map: np.ndarray, masks: dict[int, ObjectMasks], category_of: dict[int, int],
+def label_view(instance_map: np.ndarray, depth: np.ndarray, masks: dict[int, ObjectMasks],
+               objects: dict[int, tuple[int, np.ndarray, np.ndarray]], K: np.ndarray, T_cam_from_world: np.ndarray,
                min_visible_pixels: int, cfg: LabelsConfig) -> ViewLabels:
+    """``objects`` maps instance_id to (category_id, T_world_from_object, (K, 3) keypoints in the object frame)."""
     visible = visible_instances(instance_map, min_visible_pixels)
     chosen = [masks[v.instance_id] for v in visible]
     edges = layout.occlusion_edges([m.visible for m in chosen], [m.unoccluded for m in chosen],
                                    [m.alone_depth for m in chosen], cfg.relation_min_pixels)
     layer_of = layout.layers(len(chosen), edges)
-    objects = []
+    labelled = []
     for v, m, layer in zip(visible, chosen, layer_of):
         pieces = layout.fragments(m.visible, cfg.fragment_min_pixels, cfg.fragment_min_fraction)
-        objects.append(ObjectLabels(
+        _, T_world_from_object, keypoints_object = objects[v.instance_id]
+        keypoints_world = keypoints_object @ T_world_from_object[:3, :3].T + T_world_from_object[:3, 3]
+        triplets, count = keypoint_triplets(keypoints_world, K, T_cam_from_world, depth, instance_map,
+                                            v.instance_id, cfg.keypoint_depth_tol_m)
+        labelled.append(ObjectLabels(
             visible=v, amodal_rle=encode_rle(m.amodal), amodal_bbox=coco_bbox(m.amodal),
             occlusion=round(layout.occlusion(m.visible, m.unoccluded), 6),
             visib_fract=round(float(m.visible.sum() / m.amodal.sum()), 6),
             layer=layer, complete=pieces <= 1, num_fragments=pieces, truncated=m.truncated,
+            keypoints=triplets, num_keypoints=count, pose=pose_record(T_cam_from_world, T_world_from_object),
         ))
-    level = layout.difficulty(layer_of, [o.occlusion for o in objects], [o.complete for o in objects],
-                              [category_of[v.instance_id] for v in visible], cfg.level1_layer_limit)
-    return ViewLabels(objects, edges, layout.relation_matrix(len(chosen), edges), level)
+    level = layout.difficulty(layer_of, [o.occlusion for o in labelled], [o.complete for o in labelled],
+                              [objects[v.instance_id][0] for v in visible], cfg.level1_layer_limit)
+    return ViewLabels(labelled, edges, layout.relation_matrix(len(chosen), edges), level)

@@ -6,7 +6,7 @@ import numpy as np
 
 from generator.labels.annotate import ViewLabels
 from generator.recipe import SceneRecipe, View
-from generator.templates import all_templates
+from generator.templates import all_templates, keypoint_schema
 
 MAX_VIEWS_PER_SCENE = 1000
 MAX_INSTANCES_PER_VIEW = 1000
@@ -76,13 +76,17 @@ def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> l
             "layer": o.layer,
             "complete": o.complete,
             "num_fragments": o.num_fragments,
+            "keypoints": o.keypoints,
+            "num_keypoints": o.num_keypoints,
+            "pose": o.pose,
         }
         for o in labels.objects
     ]
 
 
 def categories() -> list[dict]:
-    return [{"id": t.category_id, "name": t.name, "supercategory": t.supercategory} for t in all_templates()]
+    return [{"id": t.category_id, "name": t.name, "supercategory": t.supercategory, **keypoint_schema(t)}
+            for t in all_templates()]
 
 
 def dataset(images: list[dict], annotations: list[dict], info: dict) -> dict:

@@ -1,0 +1,34 @@
+"""Keypoints in COCO form (SPEC 6) and 6D poses per annotation, from geometry and the render."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from generator.camera import project
+
+
+def keypoint_triplets(points_world: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarray, depth: np.ndarray,
+                      instance_map: np.ndarray, instance_id: int, depth_tol_m: float) -> tuple[list[float], int]:
+    """([x1, y1, v1, ...], num_keypoints) in continuous pixel coordinates.
+
+    v = 0 (and x = y = 0): outside the image or behind the camera; v = 2: the pixel shows this
+    object at the keypoint's depth (within ``depth_tol_m``); v = 1: inside the image but hidden.
+    """
+    height, width = depth.shape
+    uv, z = project(K, T_cam_from_world, points_world)
+    triplets: list[float] = []
+    for (u, v), zk in zip(uv, z):
+        if zk <= 0 or not (0 <= u < width and 0 <= v < height):
+            triplets += [0.0, 0.0, 0]
+            continue
+        col, row = int(u), int(v)
+        seen = instance_map[row, col] == instance_id and abs(float(depth[row, col]) - zk) <= depth_tol_m
+        triplets += [round(float(u), 3), round(float(v), 3), 2 if seen else 1]
+    return triplets, sum(1 for k in triplets[2::3] if k > 0)
+
+
+def pose_record(T_cam_from_world: np.ndarray, T_world_from_object: np.ndarray) -> dict:
+    """Model-to-camera rotation and translation (metres), SPEC 1 and 9."""
+    T = T_cam_from_world @ T_world_from_object
+    return {"R": [[round(float(v), 9) for v in row] for row in T[:3, :3]],
+            "t": [round(float(v), 9) for v in T[:3, 3]]}
