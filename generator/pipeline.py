@@ -23,7 +23,7 @@ from generator.labels.annotate import ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.masks import view_masks
 from generator.recipe import SceneRecipe, sample_scene_recipe
-from generator.records import PhysicsResult, RenderedView
+from generator.records import PhysicsResult, RenderedView, rounded
 from generator.writers import atomic, coco, images, layout, order
 
 
@@ -54,10 +54,6 @@ class GenerationSummary:
     times: StageTimes
 
 
-def _pose_record(pose) -> list:
-    return [[round(float(v), 9) for v in row] for row in pose]
-
-
 def _gravity_record(gravity: GravityLayout) -> dict:
     return {"objects": order.order_objects(gravity.instance_ids, gravity.occlusion, gravity.layers, gravity.edges)}
 
@@ -78,7 +74,7 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
         "recipe": recipe.to_dict(),
         "objects": [
             {"instance_id": i.instance_id, "template": i.template, "category_id": i.category_id,
-             "T_world_from_object": _pose_record(physics.poses[i.instance_id])}
+             "T_world_from_object": rounded(physics.poses[i.instance_id])}
             for i in recipe.objects if i.instance_id in physics.poses
         ],
         "removed": [asdict(r) for r in physics.removed],

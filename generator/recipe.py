@@ -14,6 +14,7 @@ import numpy as np
 from generator import shapes
 from generator.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
 from generator.config import Config
+from generator.records import rounded
 from generator.templates import (
     MaterialParams, build_collision_parts, build_keypoints, build_mesh, load_template, sample_dimensions, sample_material,
 )
@@ -105,15 +106,9 @@ class SceneRecipe:
     def to_dict(self) -> dict:
         data = asdict(self)
         for view, view_data in zip(self.views, data["views"]):
-            view_data["T_world_from_cam"] = _round(view.T_world_from_cam.tolist())
-            view_data["K"] = _round(view.intrinsics.K.tolist())
+            view_data["T_world_from_cam"] = rounded(view.T_world_from_cam)
+            view_data["K"] = rounded(view.intrinsics.K)
         return data
-
-
-def _round(values, digits: int = 9):
-    if isinstance(values, list):
-        return [_round(v, digits) for v in values]
-    return round(float(values), digits)
 
 
 def random_quaternion(rng: np.random.Generator) -> tuple[float, float, float, float]:

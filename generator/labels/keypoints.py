@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from generator.camera import project
+from generator.records import rounded
 
 
 def keypoint_triplets(points_world: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarray, depth: np.ndarray,
@@ -30,5 +31,4 @@ def keypoint_triplets(points_world: np.ndarray, K: np.ndarray, T_cam_from_world:
 def pose_record(T_cam_from_world: np.ndarray, T_world_from_object: np.ndarray) -> dict:
     """Model-to-camera rotation and translation (metres), SPEC 1 and 9."""
     T = T_cam_from_world @ T_world_from_object
-    return {"R": [[round(float(v), 9) for v in row] for row in T[:3, :3]],
-            "t": [round(float(v), 9) for v in T[:3, 3]]}
+    return {"R": rounded(T[:3, :3]), "t": rounded(T[:3, 3])}

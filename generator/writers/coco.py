@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 from generator.labels.annotate import ViewLabels
 from generator.recipe import SceneRecipe, View
+from generator.records import rounded
 from generator.templates import all_templates, keypoint_schema
 
 MAX_VIEWS_PER_SCENE = 1000
@@ -19,10 +19,6 @@ def image_id(scene_id: int, view_id: int) -> int:
 
 def annotation_id(image: int, instance_id: int) -> int:
     return image * MAX_INSTANCES_PER_VIEW + instance_id
-
-
-def _matrix(m: np.ndarray) -> list:
-    return [[round(float(v), 9) for v in row] for row in m]
 
 
 def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels: ViewLabels) -> dict:
@@ -39,8 +35,8 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
         "scene_id": recipe.scene_id,
         "view_id": view.view_id,
         "camera": {
-            "K": _matrix(intr.K),
-            "T_cam_from_world": _matrix(view.T_cam_from_world),
+            "K": rounded(intr.K),
+            "T_cam_from_world": rounded(view.T_cam_from_world),
             "width": intr.width,
             "height": intr.height,
         },
