@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import yaml
+
 from generator.config import ConfigError, describe_defaults, load_config
 from generator.datasets import DatasetError
 from generator.records import SceneError
@@ -41,13 +43,21 @@ def _parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="COCO AP/AR per difficulty and layer, layout-weighted score")
     ev.add_argument("--gt", required=True, type=Path, help="a dataset's annotations.json")
     ev.add_argument("--pred", required=True, type=Path, help="predictions in the COCO results format")
-    ev.add_argument("--iou-type", choices=("segm", "bbox"), default="segm")
+    ev.add_argument("--iou-type", choices=("segm", "bbox", "keypoints"), default="segm",
+                    help="keypoints: OKS AP per class with the sigmas of --kpt-sigmas")
+    ev.add_argument("--kpt-sigmas", type=Path, help="YAML: class name -> one sigma or a list per keypoint "
+                                                     "(default 0.05 for every keypoint)")
     ev.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
     worker = sub.add_parser("worker", help=argparse.SUPPRESS)  # internal: one process of --workers
     worker.add_argument("--out", required=True, type=Path)
     worker.add_argument("--scenes", required=True)
     worker.add_argument("--threads", type=int, default=0)
+
+    ev_pose = sub.add_parser("evaluate-poses", help="ADD / ADD-S accuracy of 6D pose predictions")
+    ev_pose.add_argument("--dataset", required=True, type=Path, help="the dataset directory (for the models)")
+    ev_pose.add_argument("--pred", required=True, type=Path, help="JSON list of {annotation_id, R, t}")
+    ev_pose.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
     merge = sub.add_parser("merge", help="merge shard outputs of one config into one dataset")
     merge.add_argument("out", type=Path, help="new output directory")
@@ -90,6 +100,25 @@ def _worker(args) -> int:
 
     pipeline.generate_scenes(config, args.out, [int(i) for i in args.scenes.split(",")], pipeline.StageTimes(),
                              on_view)
+    return 0
+
+
+def _evaluate_poses(args) -> int:
+    from generator.datasets import model_points
+    from generator.evaluate.metrics import EvaluationError
+    from generator.evaluate.poses import pose_accuracy
+    from generator.writers import atomic
+
+    gt = _read_json(args.dataset / "annotations.json", "annotations")
+    predictions = _read_json(args.pred, "pose predictions")
+    try:
+        result = pose_accuracy(gt, predictions, model_points(args.dataset, gt))
+    except EvaluationError as exc:
+        raise UsageError(f"{args.pred}: {exc}") from None
+    print(f"ADD < 0.1 d: {result['ADD_accuracy_0.1d']:.4f}  ADD-S < 0.1 d: {result['ADD-S_accuracy_0.1d']:.4f}  "
+          f"over {result['objects']} objects")
+    if args.out:
+        atomic.write_json(args.out, result)
     return 0
 
 
@@ -175,10 +204,18 @@ def _evaluate(args) -> int:
     gt = _read_json(args.gt, "ground truth")
     predictions = _read_json(args.pred, "predictions")
     try:
-        result = evaluate(gt, predictions, args.iou_type)
+        if args.iou_type == "keypoints":
+            from generator.evaluate.poses import keypoint_ap, keypoint_sigmas
+
+            overrides = yaml.safe_load(args.kpt_sigmas.read_text(encoding="utf-8")) if args.kpt_sigmas else None
+            result = keypoint_ap(gt, predictions, keypoint_sigmas(gt, overrides))
+            print(f"keypoint OKS AP {result['AP']:.4f} " + " ".join(
+                f"{name}={ap:.3f}" for name, ap in sorted(result["per_category"].items())))
+        else:
+            result = evaluate(gt, predictions, args.iou_type)
+            print(format_table(result))
     except EvaluationError as exc:
         raise UsageError(f"{args.pred}: {exc}") from None
-    print(format_table(result))
     if args.out:
         atomic.write_json(args.out, result)
     return 0
@@ -230,7 +267,7 @@ def _config_docs(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "worker": _worker,
+    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses, "worker": _worker,
                 "merge": _merge, "ray-submit": _ray_submit, "report": _report, "validate": _validate,
                 "config-docs": _config_docs}
     try:

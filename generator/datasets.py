@@ -83,6 +83,22 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
     return {"scenes": len(owner), "missing": missing}
 
 
+def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
+    """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
+    from generator.templates import build_mesh
+
+    images = {im["id"]: im for im in coco["images"]}
+    objects = {}
+    for scene_id in sorted({im["scene_id"] for im in coco["images"]}):
+        for obj in layout.read_scene_record(root, scene_id)["recipe"]["objects"]:
+            objects[(scene_id, obj["instance_id"])] = obj
+    points = {}
+    for ann in coco["annotations"]:
+        obj = objects[(images[ann["image_id"]]["scene_id"], ann["instance_id"])]
+        points[ann["id"]] = np.asarray(build_mesh(obj["template"], obj["dimensions"]).vertices)
+    return points
+
+
 def validate_dataset(root: Path) -> list[str]:
     """Every problem found (files present and decodable, ids consistent, SPEC invariants); [] if none."""
     problems: list[str] = []

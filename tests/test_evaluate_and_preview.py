@@ -96,3 +96,54 @@ def test_evaluate_and_preview_commands(dataset, tmp_path, gt):
     original = read_rgb_png(dataset / gt["images"][0]["file_name"])
     assert picture.shape[0] > original.shape[0] and not np.array_equal(picture[::4, ::4], original)
     assert (previews / "contact_sheet.png").is_file()
+
+
+def test_keypoint_oks_ap_with_per_class_sigmas(gt):
+    from generator.evaluate.poses import keypoint_ap, keypoint_sigmas, oks
+
+    sigmas = keypoint_sigmas(gt)
+    assert all(len(sigmas[c["id"]]) == len(c["keypoints"]) for c in gt["categories"])
+    predictions = [{"image_id": a["image_id"], "category_id": a["category_id"], "keypoints": a["keypoints"],
+                    "score": 1.0} for a in gt["annotations"] if a["num_keypoints"] > 0]
+    assert keypoint_ap(gt, predictions, sigmas)["AP"] == pytest.approx(1.0)
+    # a known pixel offset gives the expected OKS: exp(-d^2 / (2 s^2 (2 sigma)^2)) for every point
+    ann = next(a for a in gt["annotations"] if a["num_keypoints"] > 0)
+    shifted = list(ann["keypoints"])
+    shifted[0::3] = [x + 3.0 for x in shifted[0::3]]
+    shifted[1::3] = [y + 4.0 for y in shifted[1::3]]  # 5 px away
+    sigma = sigmas[ann["category_id"]]
+    expected = np.exp(-25.0 / (2 * ann["area"] * (2 * sigma[0]) ** 2))
+    assert oks(ann["keypoints"], shifted, ann["area"], sigma) == pytest.approx(expected)
+    assert oks(ann["keypoints"], ann["keypoints"], ann["area"], sigma) == 1.0
+    with pytest.raises(EvaluationError, match="need"):
+        keypoint_sigmas(gt, {gt["categories"][0]["name"]: [0.1, 0.2]})
+
+
+def test_add_and_add_s(dataset, gt, tmp_path):
+    import trimesh
+
+    from generator.evaluate.poses import add_scores, pose_accuracy
+    from generator.datasets import model_points
+
+    # a cylinder turned about its own axis: ADD sees the turn, ADD-S does not
+    points = trimesh.creation.cylinder(radius=0.05, height=0.1, sections=64).vertices
+    turn = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 0, 1])[:3, :3]
+    add, add_s = add_scores(points, np.eye(3), np.zeros(3), turn, np.zeros(3))
+    assert add > 0.05 and add_s < 1e-6
+    # a pure translation moves every point by exactly its length
+    add, add_s = add_scores(points, np.eye(3), np.zeros(3), np.eye(3), [0.0, 0.03, 0.04])
+    assert add == pytest.approx(0.05) and add_s <= add
+
+    models = model_points(dataset, gt)
+    perfect = [{"annotation_id": a["id"], **a["pose"]} for a in gt["annotations"]]
+    assert pose_accuracy(gt, perfect, models)["ADD_accuracy_0.1d"] == 1.0
+    off = [{"annotation_id": a["id"], "R": a["pose"]["R"],
+            "t": list(np.array(a["pose"]["t"]) + [0.2 * np.ptp(models[a["id"]], axis=0).max(), 0, 0])}
+           for a in gt["annotations"]]
+    assert pose_accuracy(gt, off, models)["ADD_accuracy_0.1d"] == 0.0
+    assert pose_accuracy(gt, perfect[1:], models)["ADD_accuracy_0.1d"] == pytest.approx(1 - 1 / len(perfect))
+    pred = tmp_path / "poses.json"
+    pred.write_text(json.dumps(perfect))
+    result = subprocess.run([sys.executable, "-m", "generator", "evaluate-poses", "--dataset", str(dataset),
+                             "--pred", str(pred)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "ADD < 0.1 d: 1.0000" in result.stdout
