@@ -59,6 +59,11 @@ def _parser() -> argparse.ArgumentParser:
     ev_pose.add_argument("--pred", required=True, type=Path, help="JSON list of {annotation_id, R, t}")
     ev_pose.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
+    export = sub.add_parser("export", help="write a dataset in another format (BOP)")
+    export.add_argument("dataset", type=Path)
+    export.add_argument("out", type=Path, help="new output directory")
+    export.add_argument("--format", choices=("bop",), default="bop")
+
     merge = sub.add_parser("merge", help="merge shard outputs of one config into one dataset")
     merge.add_argument("out", type=Path, help="new output directory")
     merge.add_argument("shards", type=Path, nargs="+", help="shard output directories")
@@ -119,6 +124,18 @@ def _evaluate_poses(args) -> int:
           f"over {result['objects']} objects")
     if args.out:
         atomic.write_json(args.out, result)
+    return 0
+
+
+def _export(args) -> int:
+    from generator.writers.bop import export_bop
+
+    if not (args.dataset / "annotations.json").is_file():
+        raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
+    if args.out.exists() and any(args.out.iterdir()):
+        raise UsageError(f"output directory {args.out} is not empty")
+    counts = export_bop(args.dataset, args.out)
+    print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
     return 0
 
 
@@ -267,7 +284,7 @@ def _config_docs(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses, "worker": _worker,
+    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses, "worker": _worker, "export": _export,
                 "merge": _merge, "ray-submit": _ray_submit, "report": _report, "validate": _validate,
                 "config-docs": _config_docs}
     try:

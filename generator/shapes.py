@@ -259,10 +259,10 @@ def keypoint_symmetries(shape: str, names: list[str]) -> dict[str, list[int] | s
             return f"{prefix}_{opposite}" if prefix else opposite
         return n
 
-    if shape == "box":
+    if shape in ("box", "ellipsoid"):  # a box and a three-axis ellipsoid: half turns about each axis
         return {"rot_z_180": rotate(rot_z_180), "rot_x_180": rotate(rot_x_180),
                 "rot_y_180": rotate(lambda n: rot_x_180(rot_z_180(n)))}
-    if shape in ("cylinder", "ellipsoid"):
+    if shape == "cylinder":
         return {"rot_z": "continuous", "rot_x_180": rotate(rot_x_180)}
     if shape in ("bottle", "bowl"):
         return {"rot_z": "continuous"}

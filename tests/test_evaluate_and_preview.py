@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 
 from generator.evaluate.metrics import EvaluationError, evaluate
+from generator.writers.images import read_depth_exr
+from pycocotools import mask as mask_utils
+
 from tests.conftest import REPO, read_json
 
 
@@ -147,3 +150,46 @@ def test_add_and_add_s(dataset, gt, tmp_path):
     result = subprocess.run([sys.executable, "-m", "generator", "evaluate-poses", "--dataset", str(dataset),
                              "--pred", str(pred)], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "ADD < 0.1 d: 1.0000" in result.stdout
+
+
+def test_bop_export_matches_the_coco_labels(dataset, gt, tmp_path):
+    import cv2
+    import trimesh
+
+    out = tmp_path / "bop"
+    result = subprocess.run([sys.executable, "-m", "generator", "export", str(dataset), str(out), "--format", "bop"],
+                            cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    models = read_json(out / "models" / "models_info.json")
+    by_image = {}
+    for ann in gt["annotations"]:
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    for image in gt["images"]:
+        scene_dir = out / "train_pbr" / f"{image['scene_id']:06d}"
+        view = str(image["view_id"])
+        camera = read_json(scene_dir / "scene_camera.json")[view]
+        assert np.allclose(np.array(camera["cam_K"]).reshape(3, 3), image["camera"]["K"])
+        gts = read_json(scene_dir / "scene_gt.json")[view]
+        infos = read_json(scene_dir / "scene_gt_info.json")[view]
+        anns = sorted(by_image.get(image["id"], []), key=lambda a: a["id"])
+        assert len(gts) == len(infos) == len(anns)
+        depth_png = cv2.imread(str(scene_dir / "depth" / f"{image['view_id']:06d}.png"), cv2.IMREAD_UNCHANGED)
+        depth = read_depth_exr(dataset / image["depth_file"])
+        assert np.abs(depth_png * camera["depth_scale"] / 1000.0 - depth).max() < 1e-4
+        for gt_id, (entry, info, ann) in enumerate(zip(gts, infos, anns)):
+            assert entry["obj_id"] == image["scene_id"] * 1000 + ann["instance_id"]
+            assert np.allclose(np.array(entry["cam_R_m2c"]).reshape(3, 3), ann["pose"]["R"])
+            assert np.allclose(np.array(entry["cam_t_m2c"]) / 1000.0, ann["pose"]["t"])
+            stem = f"{image['view_id']:06d}_{gt_id:06d}.png"
+            visib = cv2.imread(str(scene_dir / "mask_visib" / stem), cv2.IMREAD_UNCHANGED) > 0
+            full = cv2.imread(str(scene_dir / "mask" / stem), cv2.IMREAD_UNCHANGED) > 0
+            assert np.array_equal(visib, mask_utils.decode(ann["segmentation"]).astype(bool))
+            assert np.array_equal(full, mask_utils.decode(ann["amodal_segmentation"]).astype(bool))
+            assert info["px_count_visib"] == ann["area"] and info["bbox_visib"] == ann["bbox"]
+            assert info["px_count_all"] >= full.sum() and info["px_count_valid"] <= full.sum()
+            assert info["visib_fract"] == pytest.approx(info["px_count_visib"] / info["px_count_all"])
+            model = trimesh.load(out / "models" / f"obj_{entry['obj_id']:06d}.ply")
+            info_model = models[str(entry["obj_id"])]
+            assert np.allclose(model.bounds[0], [info_model["min_x"], info_model["min_y"], info_model["min_z"]],
+                               atol=1e-3)
+            assert info_model["size_x"] < 300  # millimetres

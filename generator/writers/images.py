@@ -13,7 +13,8 @@ from generator.writers.atomic import write_bytes, write_via_temp
 DEPTH_CHANNEL = "Y"  # a single luminance channel: OpenCV and Blender read it as a grey image
 
 
-def _png(image: np.ndarray) -> bytes:
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an 8- or 16-bit image (channels in OpenCV's BGR order)."""
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise RuntimeError("PNG encoding failed")
@@ -21,11 +22,11 @@ def _png(image: np.ndarray) -> bytes:
 
 
 def write_rgb_png(path: Path, rgb: np.ndarray) -> None:
-    write_bytes(path, _png(np.ascontiguousarray(rgb[..., ::-1])))
+    write_bytes(path, encode_png(np.ascontiguousarray(rgb[..., ::-1])))
 
 
 def write_instance_png(path: Path, instance_map: np.ndarray) -> None:
-    write_bytes(path, _png(instance_map.astype(np.uint16)))
+    write_bytes(path, encode_png(instance_map.astype(np.uint16)))
 
 
 def write_depth_exr(path: Path, depth: np.ndarray) -> None:

@@ -9,19 +9,11 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from generator.writers import atomic
-from generator.writers.images import read_rgb_png
+from generator.writers.images import read_rgb_png, write_rgb_png
 
 LAYER_COLORS_RGB = {0: (40, 200, 60), 1: (250, 220, 40), 2: (250, 130, 20), 3: (230, 40, 40)}
 SHEET_TILE_WIDTH = 320
 SHEET_COLUMNS = 4
-
-
-def _png(image_rgb: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".png", np.ascontiguousarray(image_rgb[..., ::-1]))
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return data.tobytes()
 
 
 def overlay(rgb: np.ndarray, image: dict, annotations: list[dict]) -> np.ndarray:
@@ -76,12 +68,12 @@ def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views
     for image in coco["images"]:
         picture = overlay(read_rgb_png(dataset_dir / image["file_name"]), image, by_image.get(image["id"], []))
         path = out_dir / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png"
-        atomic.write_bytes(path, _png(picture))
+        write_rgb_png(path, picture)
         written.append(path)
         if len(tiles) < max_sheet_views:
             tiles.append(picture)
     if tiles:
         sheet = out_dir / "contact_sheet.png"
-        atomic.write_bytes(sheet, _png(contact_sheet(tiles)))
+        write_rgb_png(sheet, contact_sheet(tiles))
         written.append(sheet)
     return written
