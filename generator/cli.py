@@ -39,6 +39,7 @@ def _parser() -> argparse.ArgumentParser:
     preview = sub.add_parser("preview", help="overlay PNGs of the labels per view, and a contact sheet")
     preview.add_argument("dataset", type=Path, help="a generated dataset directory")
     preview.add_argument("--out", type=Path, help="where to write (default: DATASET/previews)")
+    preview.add_argument("--superquadrics", action="store_true", help="also draw the superquadric parts")
 
     ev = sub.add_parser("evaluate", help="COCO AP/AR per difficulty and layer, layout-weighted score")
     ev.add_argument("--gt", required=True, type=Path, help="a dataset's annotations.json")
@@ -209,7 +210,7 @@ def _preview(args) -> int:
 
     coco = _read_json(args.dataset / "annotations.json", "annotations")
     out = args.out or args.dataset / "previews"
-    written = write_previews(args.dataset, coco, out)
+    written = write_previews(args.dataset, coco, out, superquadrics=args.superquadrics)
     print(f"wrote {len(written)} preview images to {out}")
     return 0
 

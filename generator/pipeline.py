@@ -19,7 +19,7 @@ import yaml
 
 import generator
 from generator.config import Config
-from generator.labels.annotate import ViewLabels, label_view
+from generator.labels.annotate import SceneObject, ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.masks import view_masks
 from generator.recipe import SceneRecipe, sample_scene_recipe
@@ -88,7 +88,6 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
 def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult) -> tuple[dict, object, dict]:
     """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id.
 
-    objects maps instance_id to (category_id, T_world_from_object, (K, 3) keypoints in the object frame).
     """
     meshes, objects = {}, {}
     for inst in recipe.objects:
@@ -97,7 +96,7 @@ def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult) -> tuple[dict, o
             mesh = inst.mesh()
             mesh.apply_transform(pose)
             meshes[inst.instance_id] = mesh
-            objects[inst.instance_id] = (inst.category_id, pose, inst.keypoints()[1])
+            objects[inst.instance_id] = SceneObject(inst.category_id, pose, inst.keypoints()[1], inst.superquadrics())
     return meshes, recipe.bin.mesh(), objects
 
 

@@ -16,7 +16,7 @@ from generator.camera import Intrinsics, intrinsics_from_config, look_at, spheri
 from generator.config import Config
 from generator.records import rounded
 from generator.templates import (
-    MaterialParams, build_collision_parts, build_keypoints, build_mesh, load_template, sample_dimensions, sample_material,
+    MaterialParams, build_collision_parts, build_keypoints, build_mesh, build_superquadrics, load_template, sample_dimensions, sample_material,
 )
 
 
@@ -64,6 +64,10 @@ class ObjectInstance:
     def keypoints(self):
         """(names, (K, 3) points) in the object frame."""
         return build_keypoints(self.template, self.dimensions)
+
+    def superquadrics(self):
+        """Superquadric parts in the object frame."""
+        return build_superquadrics(self.template, self.dimensions)
 
 
 @dataclass(frozen=True)

@@ -269,6 +269,48 @@ def keypoint_symmetries(shape: str, names: list[str]) -> dict[str, list[int] | s
     return {}  # the mug's handle breaks every rotation
 
 
+# --- superquadric parts (SPEC 7), in the builder's frame: (eps1, eps2, (a_x, a_y, a_z), centre) ----
+# Box, can and fruit are single exact parts; bottle, mug and bowl are approximations whose fit
+# quality is reported per category.
+
+def _box_parts_sq(length_m, width_m, height_m):
+    return [(0.1, 0.1, (length_m / 2, width_m / 2, height_m / 2), (0.0, 0.0, 0.0))]
+
+
+def _cylinder_parts_sq(radius_m, height_m):
+    return [(0.1, 1.0, (radius_m, radius_m, height_m / 2), (0.0, 0.0, 0.0))]
+
+
+def _ellipsoid_parts_sq(radius_x_m, radius_y_m, radius_z_m):
+    return [(1.0, 1.0, (radius_x_m, radius_y_m, radius_z_m), (0.0, 0.0, 0.0))]
+
+
+def _bottle_parts_sq(radius_m, height_m, neck_radius_m):
+    r, h, n = radius_m, height_m, min(neck_radius_m, 0.9 * radius_m)
+    return [(0.1, 1.0, (r, r, 0.31 * h), (0.0, 0.0, 0.31 * h)),
+            (0.4, 1.0, ((0.75 * r + n) / 2 + 0.1 * r, (0.75 * r + n) / 2 + 0.1 * r, 0.1 * h), (0.0, 0.0, 0.72 * h)),
+            (0.1, 1.0, (1.05 * n, 1.05 * n, 0.09 * h), (0.0, 0.0, 0.91 * h))]
+
+
+def _mug_parts_sq(radius_m, height_m, wall_m):
+    handle_r = 0.32 * height_m
+    minor = max(0.5 * min(wall_m, 0.3 * radius_m), 0.05 * handle_r) * 1.4
+    reach = radius_m - 0.25 * handle_r + handle_r - radius_m  # how far the handle sticks out
+    return [(0.1, 1.0, (radius_m, radius_m, height_m / 2), (0.0, 0.0, height_m / 2)),
+            (0.5, 0.5, (reach / 2 + minor, minor, handle_r * math.sin(math.radians(75)) + minor),
+             (radius_m + reach / 2 - minor / 2, 0.0, 0.5 * height_m))]
+
+
+def _bowl_parts_sq(radius_m, height_m, wall_m):
+    return [(0.5, 1.0, (0.85 * radius_m, 0.85 * radius_m, height_m / 2), (0.0, 0.0, height_m / 2))]
+
+
+SUPERQUADRIC_PARTS: dict[str, Callable[..., list]] = {
+    "box": _box_parts_sq, "cylinder": _cylinder_parts_sq, "ellipsoid": _ellipsoid_parts_sq,
+    "bottle": _bottle_parts_sq, "mug": _mug_parts_sq, "bowl": _bowl_parts_sq,
+}
+
+
 def shape_parameters(shape: str) -> list[str]:
     import inspect
 
@@ -284,9 +326,14 @@ def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.T
     return mesh.copy(), [p.copy() for p in parts]
 
 
+def object_superquadric_parts(shape: str, dimensions: dict[str, float]) -> list[tuple]:
+    """[(eps1, eps2, (a_x, a_y, a_z), centre)] in the object frame (origin at the centre of mass)."""
+    return list(_cached_geometry(shape, tuple(sorted(dimensions.items())))[2][1])
+
+
 def object_keypoints(shape: str, dimensions: dict[str, float]) -> tuple[list[str], np.ndarray]:
     """(names, (K, 3) points) in the object frame of ``object_geometry`` (origin at the centre of mass)."""
-    _, _, (names, points) = _cached_geometry(shape, tuple(sorted(dimensions.items())))
+    _, _, ((names, points), _) = _cached_geometry(shape, tuple(sorted(dimensions.items())))
     return list(names), points.copy()
 
 
@@ -299,7 +346,9 @@ def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, li
     parts = [p - centre for p in COLLISION_PARTS[shape](**dimensions)] if shape in COLLISION_PARTS else []
     named = KEYPOINTS[shape](**dimensions)
     keypoints = ([n for n, _ in named], np.array([p for _, p in named], dtype=float) - centre)
-    return mesh, parts, keypoints
+    superquadrics = [(e1, e2, scale, tuple(np.asarray(c) - centre)) for e1, e2, scale, c
+                     in SUPERQUADRIC_PARTS[shape](**dimensions)]
+    return mesh, parts, (keypoints, superquadrics)
 
 
 def object_mesh(shape: str, dimensions: dict[str, float]) -> trimesh.Trimesh:

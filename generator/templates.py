@@ -115,6 +115,30 @@ def build_keypoints(template_name: str, dimensions: dict[str, float]) -> tuple[l
     return shapes.object_keypoints(load_template(template_name).shape, dimensions)
 
 
+def build_superquadrics(template_name: str, dimensions: dict[str, float]) -> list:
+    """The instance's superquadric parts in its object frame."""
+    from generator.labels.superquadrics import Superquadric
+
+    parts = shapes.object_superquadric_parts(load_template(template_name).shape, dimensions)
+    return [Superquadric(e1, e2, tuple(scale), np.eye(3), np.asarray(centre)) for e1, e2, scale, centre in parts]
+
+
+def nominal_dimensions(template: ObjectTemplate) -> dict[str, float]:
+    return {k: (lo + hi) / 2 for k, (lo, hi) in sorted(template.dimensions.items())}
+
+
+@lru_cache(maxsize=None)
+def superquadric_schema(template_name: str) -> dict:
+    """COCO category fields: canonical parts of the nominal instance and how well they fit its mesh."""
+    from generator.labels.superquadrics import canonical, fit_quality
+
+    template = load_template(template_name)
+    dims = nominal_dimensions(template)
+    parts = build_superquadrics(template.name, dims)
+    return {"superquadrics": [canonical(p).to_record() for p in parts],
+            "superquadric_fit": fit_quality(build_mesh(template.name, dims), parts)}
+
+
 def keypoint_schema(template: ObjectTemplate) -> dict:
     """COCO category fields: keypoint names, 1-based skeleton, symmetries as permutations."""
     names, _ = shapes.object_keypoints(template.shape, {k: lo for k, (lo, _) in template.dimensions.items()})

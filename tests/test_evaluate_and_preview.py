@@ -99,6 +99,20 @@ def test_evaluate_and_preview_commands(dataset, tmp_path, gt):
     original = read_rgb_png(dataset / gt["images"][0]["file_name"])
     assert picture.shape[0] > original.shape[0] and not np.array_equal(picture[::4, ::4], original)
     assert (previews / "contact_sheet.png").is_file()
+    wire = tmp_path / "wire"
+    result = subprocess.run([sys.executable, "-m", "generator", "preview", str(dataset), "--out", str(wire),
+                             "--superquadrics"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    with_wires = read_rgb_png(wire / overlays[0].name)
+    changed = np.any(with_wires != picture, axis=2)
+    assert changed.any()
+    # the wireframes are drawn where the objects are: inside the (upscaled) visible masks' extent
+    annotated = [a for a in gt["annotations"] if a["image_id"] == gt["images"][0]["id"]]
+    ys, xs = np.nonzero(changed)
+    scale = picture.shape[1] / original.shape[1]
+    x0 = min(a["amodal_bbox"][0] for a in annotated) * scale - 3
+    x1 = max(a["amodal_bbox"][0] + a["amodal_bbox"][2] for a in annotated) * scale + 3
+    assert np.mean((xs >= x0) & (xs <= x1)) > 0.95
 
 
 def test_keypoint_oks_ap_with_per_class_sigmas(gt):

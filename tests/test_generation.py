@@ -343,3 +343,25 @@ def test_pose_and_keypoints_agree_with_the_render(dataset):
                     hidden_on_own_surface += 1
     assert counts[2] > 0 and counts[1] > 0
     assert behind >= 0.9 * hidden_on_own_surface  # self-occluded points lie behind the visible surface
+
+
+def test_superquadric_labels_follow_the_object_into_the_camera_frame(dataset):
+    from generator.labels.superquadrics import Superquadric
+
+    coco = read_json(dataset / "annotations.json")
+    images = {im["id"]: im for im in coco["images"]}
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    exact = {c["id"] for c in coco["categories"] if c["name"] in ("box", "can", "fruit")}
+    checked = 0
+    for ann in coco["annotations"]:
+        image = images[ann["image_id"]]
+        obj = next(o for o in scenes[image["scene_id"]]["recipe"]["objects"] if o["instance_id"] == ann["instance_id"])
+        R, t = np.array(ann["pose"]["R"]), np.array(ann["pose"]["t"])
+        points = build_mesh(obj["template"], obj["dimensions"]).sample(1000, seed=0) @ R.T + t
+        parts = [Superquadric(p["eps1"], p["eps2"], tuple(p["scale"]), np.array(p["R"]), np.array(p["t"]))
+                 for p in ann["superquadrics"]]
+        distance = np.min([np.abs(p.radial_distance(points)) for p in parts], axis=0)
+        assert np.median(distance) < (0.0015 if ann["category_id"] in exact else 0.01)
+        assert all(0.1 <= p.eps1 <= 2 and 0.1 <= p.eps2 <= 1 for p in parts)
+        checked += 1
+    assert checked

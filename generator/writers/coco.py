@@ -6,7 +6,7 @@ from __future__ import annotations
 from generator.labels.annotate import ViewLabels
 from generator.recipe import SceneRecipe, View
 from generator.records import rounded
-from generator.templates import all_templates, keypoint_schema
+from generator.templates import all_templates, keypoint_schema, superquadric_schema
 
 MAX_VIEWS_PER_SCENE = 1000
 MAX_INSTANCES_PER_VIEW = 1000
@@ -75,14 +75,15 @@ def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> l
             "keypoints": o.keypoints,
             "num_keypoints": o.num_keypoints,
             "pose": o.pose,
+            "superquadrics": o.superquadrics,
         }
         for o in labels.objects
     ]
 
 
 def categories() -> list[dict]:
-    return [{"id": t.category_id, "name": t.name, "supercategory": t.supercategory, **keypoint_schema(t)}
-            for t in all_templates()]
+    return [{"id": t.category_id, "name": t.name, "supercategory": t.supercategory, **keypoint_schema(t),
+             **superquadric_schema(t.name)} for t in all_templates()]
 
 
 def dataset(images: list[dict], annotations: list[dict], info: dict) -> dict:

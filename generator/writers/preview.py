@@ -16,8 +16,9 @@ SHEET_TILE_WIDTH = 320
 SHEET_COLUMNS = 4
 
 
-def overlay(rgb: np.ndarray, image: dict, annotations: list[dict]) -> np.ndarray:
-    """Draw one view's labels on its RGB image (returns a new RGB uint8 image)."""
+def overlay(rgb: np.ndarray, image: dict, annotations: list[dict], superquadrics: bool = False) -> np.ndarray:
+    """Draw one view's labels on its RGB image (returns a new RGB uint8 image); optionally the
+    superquadric parts as wireframes."""
     scale = max(1, int(round(640 / rgb.shape[1])))  # keep text legible on tiny images
     canvas = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST).astype(np.float32)
     centres = {}
@@ -31,6 +32,11 @@ def overlay(rgb: np.ndarray, image: dict, annotations: list[dict]) -> np.ndarray
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(canvas, contours, -1, tuple(float(c) for c in color), 1)
     canvas = np.clip(canvas, 0, 255).astype(np.uint8)
+    if superquadrics:
+        K = np.asarray(image["camera"]["K"]) * [[scale], [scale], [1]]
+        for ann in annotations:
+            for part in ann.get("superquadrics", []):
+                _draw_superquadric(canvas, part, K)
     for edge in image.get("occlusion_edges", []):
         if edge["occluder"] in centres and edge["occluded"] in centres:
             cv2.arrowedLine(canvas, centres[edge["occluder"]], centres[edge["occluded"]], (255, 255, 255), 2,
@@ -46,6 +52,21 @@ def overlay(rgb: np.ndarray, image: dict, annotations: list[dict]) -> np.ndarray
     return canvas
 
 
+def _draw_superquadric(canvas: np.ndarray, part: dict, K: np.ndarray) -> None:
+    """Project a camera-frame superquadric's latitude and longitude lines as a thin wireframe."""
+    from generator.labels.superquadrics import Superquadric
+
+    sq = Superquadric(part["eps1"], part["eps2"], tuple(part["scale"]), np.asarray(part["R"]), np.asarray(part["t"]))
+    rings, segments = 6, 24
+    grid = sq.surface_grid(rings, segments)
+    for line in list(grid) + [grid[:, j] for j in range(0, segments, 4)]:
+        if (line[:, 2] <= 0).any():
+            continue
+        uv = (line @ K.T)[:, :2] / line[:, 2:3]
+        cv2.polylines(canvas, [np.round(uv).astype(np.int32)], isClosed=len(line) == segments, color=(80, 200, 255),
+                      thickness=1, lineType=cv2.LINE_AA)
+
+
 def contact_sheet(tiles: list[np.ndarray]) -> np.ndarray:
     resized = [cv2.resize(t, (SHEET_TILE_WIDTH, int(round(t.shape[0] * SHEET_TILE_WIDTH / t.shape[1]))),
                           interpolation=cv2.INTER_AREA) for t in tiles]
@@ -58,7 +79,8 @@ def contact_sheet(tiles: list[np.ndarray]) -> np.ndarray:
     return np.vstack(rows)
 
 
-def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int = 24) -> list[Path]:
+def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int = 24,
+                   superquadrics: bool = False) -> list[Path]:
     """Overlay per view into ``out_dir`` plus ``contact_sheet.png``; returns the written paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     by_image: dict[int, list] = {}
@@ -66,7 +88,8 @@ def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views
         by_image.setdefault(ann["image_id"], []).append(ann)
     written, tiles = [], []
     for image in coco["images"]:
-        picture = overlay(read_rgb_png(dataset_dir / image["file_name"]), image, by_image.get(image["id"], []))
+        picture = overlay(read_rgb_png(dataset_dir / image["file_name"]), image, by_image.get(image["id"], []),
+                          superquadrics)
         path = out_dir / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png"
         write_rgb_png(path, picture)
         written.append(path)

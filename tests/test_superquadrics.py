@@ -1,0 +1,104 @@
+"""Superquadric library and canonical labels (SPEC 7), checked against independent computations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from generator.labels.superquadrics import Superquadric, canonical
+
+
+def random_superquadric(rng) -> Superquadric:
+    return Superquadric(float(rng.uniform(0.1, 2.0)), float(rng.uniform(0.1, 2.0)),
+                        tuple(rng.uniform(0.02, 0.1, 3)), Rotation.random(random_state=rng).as_matrix(),
+                        rng.uniform(-0.2, 0.2, 3))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_surface_points_have_f_one_and_zero_radial_distance(seed):
+    sq = random_superquadric(np.random.default_rng(seed))
+    points = sq.sample_surface(500, seed=seed)
+    # mesh vertices lie on the surface exactly; samples lie on flat triangles between them
+    assert np.allclose(sq.inside_outside(sq.mesh().vertices), 1.0, atol=1e-6)
+    assert np.abs(sq.radial_distance(points)).max() < 0.02 * max(sq.scale)
+    assert (sq.inside_outside(sq.t[None] + 1e-4) < 1).all()  # the centre is inside
+
+
+@pytest.mark.parametrize("eps1, eps2", [(1.0, 1.0), (0.1, 0.1), (0.1, 1.0), (0.5, 1.5), (1.5, 0.3)])
+def test_volume_matches_the_mesh(eps1, eps2):
+    sq = Superquadric(eps1, eps2, (0.05, 0.03, 0.04))
+    assert sq.volume() == pytest.approx(sq.mesh(rings=160, segments=320).volume, rel=0.01)
+    if (eps1, eps2) == (1.0, 1.0):
+        assert sq.volume() == pytest.approx(4 / 3 * np.pi * 0.05 * 0.03 * 0.04)
+
+
+def test_radial_distance_of_a_sphere_is_the_euclidean_gap():
+    sphere = Superquadric(1.0, 1.0, (0.1, 0.1, 0.1))
+    points = np.array([[0.3, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, -0.1]])
+    assert sphere.radial_distance(points) == pytest.approx([0.2, -0.05, 0.0], abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_canonical_form_is_idempotent_and_keeps_the_surface(seed):
+    rng = np.random.default_rng(100 + seed)
+    sq = random_superquadric(rng)
+    sq = Superquadric(sq.eps1, min(sq.eps2, 1.0), sq.scale, sq.R, sq.t)  # no duality: the surface is exact
+    label = canonical(sq)
+    again = canonical(label)
+    assert again.to_record() == label.to_record()
+    assert np.isclose(np.linalg.det(label.R), 1.0) and 0.1 <= label.eps2 <= 1.0
+    points = sq.sample_surface(400, seed=seed)
+    assert np.abs(label.radial_distance(points)).max() < 0.02 * max(sq.scale)
+    assert label.scale[0] <= label.scale[1] or np.isclose(label.scale[0], label.scale[1], rtol=0.02)
+
+
+def test_shapes_equal_under_the_similarity_rules_get_one_label():
+    rng = np.random.default_rng(7)
+    R = Rotation.random(random_state=rng).as_matrix()
+    base = Superquadric(0.6, 0.6, (0.03, 0.05, 0.04), R, np.zeros(3))
+    # axis mismatch: the same shape with its axes cyclically renamed
+    cycled = Superquadric(0.6, 0.6, (0.05, 0.04, 0.03), R[:, [1, 2, 0]], np.zeros(3))
+    assert canonical(base).to_record() == canonical(cycled).to_record()
+    # a half turn about any axis, and a quarter turn that swaps x and y
+    flipped = Superquadric(0.6, 0.4, (0.03, 0.05, 0.04), R @ np.diag([-1.0, -1.0, 1.0]), np.zeros(3))
+    swapped = Superquadric(0.6, 0.4, (0.05, 0.03, 0.04), R @ Rotation.from_euler("z", 90, degrees=True)
+                           .as_matrix().T, np.zeros(3))
+    plain = Superquadric(0.6, 0.4, (0.03, 0.05, 0.04), R, np.zeros(3))
+    assert canonical(flipped).to_record() == canonical(plain).to_record() == canonical(swapped).to_record()
+
+
+def test_duality_keeps_eps2_below_one_and_stays_close_to_the_surface():
+    R = Rotation.from_euler("xyz", [10, 20, 30], degrees=True).as_matrix()
+    sq = Superquadric(0.5, 1.6, (0.04, 0.04, 0.06), R, np.array([0.1, 0.0, 0.0]))
+    label = canonical(sq)
+    assert label.eps2 == pytest.approx(0.4)
+    points = sq.sample_surface(800)
+    # the dual is an approximation (SPEC 7's scale factor): a few percent of the size
+    assert np.median(np.abs(label.radial_distance(points))) < 0.03 * 0.04
+    assert canonical(label).to_record() == label.to_record()
+
+
+@pytest.mark.parametrize("name, median_m, p95_m", [("box", 1e-4, 0.002), ("can", 3e-4, 0.0015),
+                                                   ("fruit", 3e-4, 0.0005)])
+def test_single_part_templates_are_exact(name, median_m, p95_m):
+    from generator.templates import build_mesh, build_superquadrics, load_template, sample_dimensions
+
+    template = load_template(name)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        dims = sample_dimensions(template, rng)
+        (part,) = build_superquadrics(name, dims)
+        points = build_mesh(name, dims).sample(2000, seed=1)
+        # exact on the faces; box edges are rounded by eps = 0.1 and the can's mesh is a 32-gon
+        distance = np.abs(part.radial_distance(points))
+        assert np.median(distance) < median_m and np.percentile(distance, 95) < p95_m
+
+
+def test_every_template_reports_its_fit_quality():
+    from generator.templates import all_templates, superquadric_schema
+
+    for template in all_templates():
+        schema = superquadric_schema(template.name)
+        assert schema["superquadrics"] and set(schema["superquadric_fit"]) == {"chamfer_l1_m", "hausdorff95_m"}
+        assert schema["superquadric_fit"]["chamfer_l1_m"] < 0.01  # within 1 cm on average, even the bowl
