@@ -21,6 +21,25 @@ def _revolve(profile_rz: list[tuple[float, float]]) -> trimesh.Trimesh:
     return trimesh.creation.revolve(np.asarray(profile_rz, dtype=float), sections=SECTIONS)
 
 
+def capped_ring_mesh(rings: np.ndarray, bottom_cap: np.ndarray, top_cap: np.ndarray) -> trimesh.Trimesh:
+    """A closed mesh from (R, M, 3) corresponding point rings: quads between consecutive rings,
+    a fan from ``bottom_cap`` to the first ring and from ``top_cap`` to the last; normals outwards."""
+    count, per_ring = rings.shape[:2]
+    faces = []
+    for ring in range(count - 1):
+        for j in range(per_ring):
+            a0, a1 = ring * per_ring + j, ring * per_ring + (j + 1) % per_ring
+            faces += [(a0, a1, a1 + per_ring), (a0, a1 + per_ring, a0 + per_ring)]
+    bottom, top, last = count * per_ring, count * per_ring + 1, (count - 1) * per_ring
+    for j in range(per_ring):
+        faces.append((bottom, (j + 1) % per_ring, j))
+        faces.append((top, last + j, last + (j + 1) % per_ring))
+    mesh = trimesh.Trimesh(np.vstack([rings.reshape(-1, 3), bottom_cap, top_cap]), np.asarray(faces), process=True)
+    if mesh.volume < 0:  # the winding follows the rings' direction; make the normals point outwards
+        mesh.invert()
+    return mesh
+
+
 def box(length_m: float, width_m: float, height_m: float) -> trimesh.Trimesh:
     return trimesh.creation.box(extents=(length_m, width_m, height_m))
 
@@ -55,32 +74,13 @@ def bowl(radius_m: float, height_m: float, wall_m: float) -> trimesh.Trimesh:
 def _tube_along_arc(center, major_r: float, minor_r: float, start: float, stop: float, rings: int = 12):
     """A capped tube swept along an arc in the x-z plane (angles measured from +x towards +z)."""
     ring_angles = np.linspace(0.0, 2 * math.pi, 12, endpoint=False)
-    verts = []
+    loops = []
     for a in np.linspace(start, stop, rings):
-        spine = np.array([math.cos(a), 0.0, math.sin(a)])
-        tangent_normal = spine  # radial direction of the arc
-        for b in ring_angles:
-            offset = minor_r * (math.cos(b) * tangent_normal + math.sin(b) * np.array([0.0, 1.0, 0.0]))
-            verts.append(np.asarray(center) + major_r * spine + offset)
-    n = len(ring_angles)
-    faces = []
-    for i in range(rings - 1):
-        for j in range(n):
-            a0, a1 = i * n + j, i * n + (j + 1) % n
-            b0, b1 = a0 + n, a1 + n
-            faces += [(a0, b0, a1), (a1, b0, b1)]
-    verts = np.asarray(verts)
-    caps = []
-    for ring, flip in ((0, False), (rings - 1, True)):
-        centre_index = len(verts) + len(caps)
-        caps.append(verts[ring * n:(ring + 1) * n].mean(axis=0))
-        for j in range(n):
-            tri = (centre_index, ring * n + j, ring * n + (j + 1) % n)
-            faces.append(tri[::-1] if flip else tri)
-    mesh = trimesh.Trimesh(np.vstack([verts, caps]), np.asarray(faces), process=True)
-    if mesh.volume < 0:  # winding follows the sweep direction; make the normals point outwards
-        mesh.invert()
-    return mesh
+        spine = np.array([math.cos(a), 0.0, math.sin(a)])  # also the arc's radial direction
+        loops.append([np.asarray(center) + major_r * spine
+                      + minor_r * (math.cos(b) * spine + math.sin(b) * np.array([0.0, 1.0, 0.0])) for b in ring_angles])
+    loops = np.asarray(loops)
+    return capped_ring_mesh(loops, loops[0].mean(axis=0), loops[-1].mean(axis=0))
 
 
 def _mug_handle(r: float, h: float, w: float, start_deg: float = -75.0, stop_deg: float = 75.0, rings: int = 12):
@@ -389,18 +389,5 @@ def bin_mesh(length, width, height, wall, floor, draft_deg, corner_radius) -> tr
                            corner_radius - wall - inner_taper), floor),
     ]
     m = len(loops[0][0])
-    verts = np.vstack([np.column_stack([xy, np.full(m, z)]) for xy, z in loops])
-    faces = []
-    for ring in range(3):
-        for j in range(m):
-            a0, a1 = ring * m + j, ring * m + (j + 1) % m
-            b0, b1 = a0 + m, a1 + m
-            faces += [(a0, a1, b1), (a0, b1, b0)]
-    centres = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, floor]])
-    bottom_centre, floor_centre = len(verts), len(verts) + 1
-    for j in range(m):
-        faces.append((bottom_centre, (j + 1) % m, j))
-        faces.append((floor_centre, 3 * m + j, 3 * m + (j + 1) % m))
-    mesh = trimesh.Trimesh(np.vstack([verts, centres]), np.asarray(faces), process=True)
-    mesh.fix_normals()
-    return mesh
+    rings = np.stack([np.column_stack([xy, np.full(m, z)]) for xy, z in loops])
+    return capped_ring_mesh(rings, np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, floor]))

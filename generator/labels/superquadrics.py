@@ -15,6 +15,8 @@ import numpy as np
 import trimesh
 from scipy.special import beta
 
+from generator.shapes import capped_ring_mesh
+
 EPS_RANGE = (0.1, 2.0)  # canonical labels keep both exponents here
 SIMILAR_REL_TOL = 0.02  # scales (or exponents) this close count as equal for the similarity rules
 
@@ -64,24 +66,8 @@ class Superquadric:
 
     def mesh(self, rings: int = 48, segments: int = 96) -> trimesh.Trimesh:
         """Closed surface mesh (for display, sampling and checks), in the parent frame."""
-        ring_points = self.surface_grid(rings, segments).reshape(-1, 3)
-        poles = np.array([[0, 0, -self.scale[2]], [0, 0, self.scale[2]]]) @ np.asarray(self.R).T + self.t
-        verts = np.vstack([ring_points, poles])
-        south, north = len(ring_points), len(ring_points) + 1
-        faces = []
-        for i in range(rings - 2):
-            for j in range(segments):
-                a, b = i * segments + j, i * segments + (j + 1) % segments
-                c, d = a + segments, b + segments
-                faces += [(a, b, d), (a, d, c)]
-        top = (rings - 2) * segments
-        for j in range(segments):
-            faces.append((south, (j + 1) % segments, j))
-            faces.append((north, top + j, top + (j + 1) % segments))
-        mesh = trimesh.Trimesh(verts, np.asarray(faces), process=True)
-        if mesh.volume < 0:
-            mesh.invert()
-        return mesh
+        south, north = np.array([[0, 0, -self.scale[2]], [0, 0, self.scale[2]]]) @ np.asarray(self.R).T + self.t
+        return capped_ring_mesh(self.surface_grid(rings, segments), south, north)
 
     def sample_surface(self, count: int, seed: int = 0) -> np.ndarray:
         """Near-uniform points by area (sampling the fine mesh by triangle area, not by angles)."""
