@@ -16,8 +16,7 @@ from generator.config import Config
 from generator.recipe import SceneRecipe
 from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError
 
-RIM_TOLERANCE_M = 0.0  # centre of mass must lie inside the inner rim footprint
-FLOOR_TOLERANCE_M = 0.01
+FLOOR_TOLERANCE_M = 0.01  # a centre of mass this far below the floor top has fallen through
 
 
 def _world_vertices(obj) -> np.ndarray:
@@ -32,7 +31,7 @@ def _world_vertices(obj) -> np.ndarray:
 def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
     rim_x, rim_y = b.outer_length_m / 2 - b.wall_thickness_m, b.outer_width_m / 2 - b.wall_thickness_m
-    if abs(position[0]) > rim_x - RIM_TOLERANCE_M or abs(position[1]) > rim_y - RIM_TOLERANCE_M:
+    if abs(position[0]) > rim_x or abs(position[1]) > rim_y:  # centre of mass outside the inner rim
         return "outside the bin"
     if position[2] < b.floor_thickness_m - FLOOR_TOLERANCE_M:
         return "below the bin floor"
