@@ -53,9 +53,7 @@ def main() -> None:
                             view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels)
         runs.append(time.perf_counter() - start)
     start = time.perf_counter()
-    b = recipe.bin
-    gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,
-                             b.outer_width_m / 2 - b.wall_thickness_m, config.labels)
+    gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels)
     gravity_s = time.perf_counter() - start
     label_s = min(runs)
     print(json.dumps({

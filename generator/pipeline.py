@@ -41,7 +41,6 @@ class StageTimes:
     scenes: int = 0
     render_per_view: list[float] = field(default_factory=list)
     labels_per_view: list[float] = field(default_factory=list)
-    writing_per_view: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -86,9 +85,7 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
 
 
 def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult) -> tuple[dict, object, dict]:
-    """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id.
-
-    """
+    """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id."""
     meshes, objects = {}, {}
     for inst in recipe.objects:
         if inst.instance_id in physics.poses:
@@ -126,7 +123,6 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     times.writing += writing_s
     times.render_per_view.append(rendered.render_seconds)
     times.labels_per_view.append(labels_s)
-    times.writing_per_view.append(writing_s)
     times.views += 1
     return image, annotations
 
@@ -148,9 +144,7 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
     geometry = scene_geometry(recipe, physics)
     meshes = geometry[0]
     start = time.perf_counter()
-    b = recipe.bin
-    gravity = gravity_layout(meshes, b.outer_length_m / 2 - b.wall_thickness_m,
-                             b.outer_width_m / 2 - b.wall_thickness_m, config.labels)
+    gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels)
     times.labels += time.perf_counter() - start
     for rendered in backend.render_views(scene, recipe, config, scratch):
         image, annotations = _write_view(partial, recipe, geometry, rendered, config, times)

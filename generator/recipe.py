@@ -36,6 +36,10 @@ class BinParams:
         return shapes.bin_mesh(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
                                self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
 
+    def inner_rim_half_extents(self) -> tuple[float, float]:
+        """Half extents (x, y) of the opening at the rim: what counts as inside the bin."""
+        return self.outer_length_m / 2 - self.wall_thickness_m, self.outer_width_m / 2 - self.wall_thickness_m
+
     def inner_floor_half_extents(self) -> tuple[float, float]:
         return shapes.bin_inner_floor_half_extents(self.outer_length_m, self.outer_width_m, self.height_m,
                                                    self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)

@@ -30,7 +30,7 @@ def _world_vertices(obj) -> np.ndarray:
 
 def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
-    rim_x, rim_y = b.outer_length_m / 2 - b.wall_thickness_m, b.outer_width_m / 2 - b.wall_thickness_m
+    rim_x, rim_y = b.inner_rim_half_extents()
     if abs(position[0]) > rim_x or abs(position[1]) > rim_y:  # centre of mass outside the inner rim
         return "outside the bin"
     if position[2] < b.floor_thickness_m - FLOOR_TOLERANCE_M:

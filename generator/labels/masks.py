@@ -1,8 +1,8 @@
 """Per-object masks of one view (SPEC 2): visible V, unoccluded-by-objects U, amodal A.
 
 V comes from the render's instance map. A and U come from rasterising each object's mesh alone
-(and the bin), with the same K and pose; they agree with Cycles' first-sample object index to the
-pixel, and V is added to U and U to A so that V ⊆ U ⊆ A holds exactly.
+(and the bin) at pixel centres, with the same K and pose; Cycles' jittered first sample can still
+hit a rare silhouette pixel the centre misses, so V is added to U and U to A: V ⊆ U ⊆ A exactly.
 """
 
 from __future__ import annotations
