@@ -20,10 +20,10 @@ class DatasetError(RuntimeError):
 
 
 def _run(shard_dir: Path) -> dict:
-    try:
-        return json.loads((shard_dir / layout.RUN).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        raise DatasetError(f"{shard_dir}: not a binsynth dataset ({layout.RUN} missing or unreadable)") from None
+    run = layout.read_run(shard_dir)
+    if run is None:
+        raise DatasetError(f"{shard_dir}: not a binsynth dataset ({layout.RUN} missing or unreadable)")
+    return run
 
 
 def _link_or_copy_tree(source: Path, target: Path) -> None:
@@ -37,7 +37,7 @@ def _link_or_copy_tree(source: Path, target: Path) -> None:
 
 
 def merge(out: Path, shard_dirs: list[Path]) -> dict:
-    """Merge shard outputs of one config into ``out``; returns {scenes, duplicates, missing}."""
+    """Merge shard outputs of one config into ``out``; returns {scenes, missing}."""
     from generator import pipeline
 
     if not shard_dirs:

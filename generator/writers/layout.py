@@ -94,7 +94,7 @@ def prepare_output_dir(out: Path, overwrite: bool, run: dict) -> None:
             raise OutputError(f"output directory {out} is not empty; choose another or pass --overwrite")
         if overwrite:
             shutil.rmtree(out)
-        elif _read_run(out) != run:
+        elif read_run(out) != run:
             raise OutputError(f"output directory {out} holds a dataset of another config, shard or binsynth "
                               f"version; choose another or pass --overwrite")
         else:
@@ -108,7 +108,8 @@ def prepare_output_dir(out: Path, overwrite: bool, run: dict) -> None:
         raise OutputError(f"cannot write to output directory {out}: {exc.strerror or exc}") from None
 
 
-def _read_run(out: Path) -> dict | None:
+def read_run(out: Path) -> dict | None:
+    """The run record of a dataset directory, or None when it is missing or unreadable."""
     try:
         return json.loads((out / RUN).read_text(encoding="utf-8"))
     except (OSError, ValueError):
