@@ -13,7 +13,6 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from generator.paths import TEMPLATES_DIR
 
 
 # The CC0 world HDRIs that ship inside the bpy wheel (datafiles/studiolights/world).
@@ -119,18 +118,32 @@ class ObjectsConfig(Section):
                           "and `count` is ignored",
     )
 
+    mesh_paths: list[str] = Field(
+        default_factory=list,
+        description="user meshes (OBJ, PLY, STL, glTF/GLB): files or folders of classes, also the YCB download "
+                    "layout; each becomes a class named after the file (or folder), with an optional sidecar "
+                    "<name>.yaml (or <folder>/binsynth.yaml) setting template fields, units and scale",
+    )
+
     @model_validator(mode="after")
     def _known_classes(self):
+        from generator import templates
+
         if self.count[0] < 1:
             raise ValueError("count must be at least 1: an empty bin has nothing to label")
         if not self.classes:
             raise ValueError("classes must name at least one template")
+        user_classes = templates.register_mesh_classes(self.mesh_paths)
         for name, weight in self.classes.items():
-            if not (TEMPLATES_DIR / "objects" / f"{name}.yaml").is_file():
-                known = sorted(p.stem for p in (TEMPLATES_DIR / "objects").glob("*.yaml"))
+            if not templates.template_exists(name):
+                known = templates.builtin_template_names() + user_classes
                 raise ValueError(f"unknown template {name!r} (known: {', '.join(known)})")
             if weight < 0:
                 raise ValueError(f"weight of {name!r} must be >= 0")
+        ids = sorted(templates.load_template(name).category_id for name in self.classes)
+        repeated = sorted({i for i in ids if ids.count(i) > 1})
+        if repeated:
+            raise ValueError(f"two classes share category_id {repeated[0]}; give each class its own id")
         if sum(self.classes.values()) <= 0:
             raise ValueError("class weights must not all be zero")
         if self.difficulty_mix is not None:
@@ -207,7 +220,7 @@ class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
     camera: CameraConfig = CameraConfig()
     bin: BinConfig = BinConfig()
-    objects: ObjectsConfig = ObjectsConfig()
+    objects: ObjectsConfig = Field(default_factory=ObjectsConfig)  # validated on use: it reads the templates
     physics: PhysicsConfig = PhysicsConfig()
     lighting: LightingConfig = LightingConfig()
     render: RenderConfig = RenderConfig()
@@ -259,6 +272,9 @@ def validate(raw: Any, source: str) -> Config:
     try:
         return Config.model_validate(raw)
     except ValidationError as exc:
+        cause = exc.errors()[0].get("ctx", {}).get("error")
+        if isinstance(cause, ConfigError):  # a template or mesh file's own problem: it names that file
+            raise ConfigError(str(cause)) from None
         raise ConfigError(f"{source}: {_describe(exc)}") from None
 
 

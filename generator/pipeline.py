@@ -228,7 +228,7 @@ def finalize(out_dir: Path, config: Config, records: list[dict], blender_version
     removed = sum(len(r["removed"]) for r in records)
     info = {"description": "binsynth synthetic bin-picking dataset", "version": generator.__version__,
             "seed": config.dataset.seed}
-    atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(images, annotations, info))
+    atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(images, annotations, info, sorted(config.objects.classes)))
     manifest = _manifest(config, blender_version, times, removed)
     manifest.update({"scenes": len(records), "views": len(images), "shard": shard.text(),
                      "scene_ids": [r["scene_id"] for r in records]})

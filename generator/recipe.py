@@ -16,7 +16,8 @@ from generator.camera import Intrinsics, intrinsics_from_config, look_at, spheri
 from generator.config import Config
 from generator.records import rounded
 from generator.templates import (
-    MaterialParams, build_collision_parts, build_keypoints, build_mesh, build_superquadrics, load_template, sample_dimensions, sample_material,
+    MaterialParams, build_collision_parts, build_keypoints, build_mesh, build_superquadrics, instance_mass_kg, load_template,
+    sample_dimensions, sample_material,
 )
 
 
@@ -72,6 +73,13 @@ class ObjectInstance:
     def superquadrics(self):
         """Superquadric parts in the object frame."""
         return build_superquadrics(self.template, self.dimensions)
+
+    def mass_kg(self) -> float:
+        return instance_mass_kg(self.template, self.dimensions)
+
+    def friction(self) -> float | None:
+        """The class's own friction, or None for the config's."""
+        return load_template(self.template).friction
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,32 @@ def ellipsoid(radius_x_m: float, radius_y_m: float, radius_z_m: float) -> trimes
     return sphere
 
 
+def tube(radius_m: float, height_m: float, wall_m: float) -> trimesh.Trimesh:
+    """A pipe section: a hollow cylinder about z."""
+    return trimesh.creation.annulus(r_min=radius_m - min(wall_m, 0.5 * radius_m), r_max=radius_m, height=height_m,
+                                    sections=SECTIONS)
+
+
+def _l_profile(length_m: float, height_m: float, thickness_m: float) -> np.ndarray:
+    """(6, 2) x-z outline of an angle profile: a flange along +x and a leg along +z, sharing the heel."""
+    t = min(thickness_m, 0.4 * min(length_m, height_m))
+    return np.array([(0.0, 0.0), (length_m, 0.0), (length_m, t), (t, t), (t, height_m), (0.0, height_m)])
+
+
+def bracket(length_m: float, width_m: float, height_m: float, thickness_m: float) -> trimesh.Trimesh:
+    """An angle bracket: the L profile extruded along y (the heel square is star-centre of the caps)."""
+    outline = _l_profile(length_m, height_m, thickness_m)
+    t = outline[2, 1]
+    rings = np.stack([np.column_stack([outline[:, 0], np.full(6, y), outline[:, 1]]) for y in (-width_m / 2, width_m / 2)])
+    return capped_ring_mesh(rings, np.array([t / 2, -width_m / 2, t / 2]), np.array([t / 2, width_m / 2, t / 2]))
+
+
+def torus(major_radius_m: float, minor_radius_m: float) -> trimesh.Trimesh:
+    """A ring (a rubber seal or a washer-like part) about z."""
+    return trimesh.creation.torus(major_radius=major_radius_m, minor_radius=min(minor_radius_m, 0.8 * major_radius_m),
+                                  major_sections=SECTIONS, minor_sections=16)
+
+
 SHAPES: dict[str, Callable[..., trimesh.Trimesh]] = {
     "box": box,
     "cylinder": cylinder,
@@ -110,6 +136,9 @@ SHAPES: dict[str, Callable[..., trimesh.Trimesh]] = {
     "bowl": bowl,
     "mug": mug,
     "ellipsoid": ellipsoid,
+    "tube": tube,
+    "bracket": bracket,
+    "torus": torus,
 }
 
 
@@ -154,7 +183,35 @@ def _bowl_parts(radius_m: float, height_m: float, wall_m: float) -> list[np.ndar
     return _revolved_quads(quads) + [_disk(0.45 * radius_m, 0.0, w)]
 
 
-COLLISION_PARTS: dict[str, Callable[..., list[np.ndarray]]] = {"mug": _mug_parts, "bowl": _bowl_parts}
+def _tube_parts(radius_m: float, height_m: float, wall_m: float) -> list[np.ndarray]:
+    inner = radius_m - min(wall_m, 0.5 * radius_m)
+    h = height_m / 2
+    return _revolved_quads([[(inner, -h), (radius_m, -h), (radius_m, h), (inner, h)]])
+
+
+def _bracket_parts(length_m: float, width_m: float, height_m: float, thickness_m: float) -> list[np.ndarray]:
+    outline = _l_profile(length_m, height_m, thickness_m)
+    t = outline[2, 1]
+    def slab(x0, x1, z0, z1):
+        return np.array([(x, y, z) for x in (x0, x1) for y in (-width_m / 2, width_m / 2) for z in (z0, z1)])
+    return [slab(0.0, length_m, 0.0, t), slab(0.0, t, t, height_m)]
+
+
+def _torus_parts(major_radius_m: float, minor_radius_m: float) -> list[np.ndarray]:
+    """Per sector, the tube's circular cross-sections at both ends (their hull hugs the surface)."""
+    r = min(minor_radius_m, 0.8 * major_radius_m)
+    circle = np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
+    edges = np.linspace(0.0, 2 * math.pi, COLLISION_SECTORS + 1)
+    parts = []
+    for a0, a1 in zip(edges[:-1], edges[1:]):
+        parts.append(np.array([((major_radius_m + r * math.cos(b)) * math.cos(a), (major_radius_m + r * math.cos(b)) * math.sin(a),
+                                r * math.sin(b)) for a in (a0, a1) for b in circle]))
+    return parts
+
+
+COLLISION_PARTS: dict[str, Callable[..., list[np.ndarray]]] = {
+    "mug": _mug_parts, "bowl": _bowl_parts, "tube": _tube_parts, "bracket": _bracket_parts, "torus": _torus_parts,
+}
 
 
 # --- semantic keypoints (SPEC 6), in the builder's frame before re-centring --------------------
@@ -206,9 +263,30 @@ def _ellipsoid_keypoints(radius_x_m, radius_y_m, radius_z_m):
             ("-x", (-radius_x_m, 0.0, 0.0)), ("-y", (0.0, -radius_y_m, 0.0))]
 
 
+def _tube_keypoints(radius_m, height_m, wall_m):
+    h = height_m / 2
+    return [("top_center", (0.0, 0.0, h)), ("bottom_center", (0.0, 0.0, -h))] + \
+        _ring("top_rim", radius_m, h) + _ring("bottom_rim", radius_m, -h)
+
+
+def _bracket_keypoints(length_m, width_m, height_m, thickness_m):
+    t = _l_profile(length_m, height_m, thickness_m)[2, 1]
+    named = []
+    for side, y in (("+y", width_m / 2), ("-y", -width_m / 2)):
+        named += [(f"heel_{side}", (0.0, y, 0.0)), (f"flange_tip_{side}", (length_m, y, t / 2)),
+                  (f"leg_tip_{side}", (t / 2, y, height_m))]
+    return named
+
+
+def _torus_keypoints(major_radius_m, minor_radius_m):
+    r = min(minor_radius_m, 0.8 * major_radius_m)
+    return _ring("outer", major_radius_m + r, 0.0) + _ring("inner", major_radius_m - r, 0.0)
+
+
 KEYPOINTS: dict[str, Callable[..., list]] = {
     "box": _box_keypoints, "cylinder": _cylinder_keypoints, "bottle": _bottle_keypoints,
     "mug": _mug_keypoints, "bowl": _bowl_keypoints, "ellipsoid": _ellipsoid_keypoints,
+    "tube": _tube_keypoints, "bracket": _bracket_keypoints, "torus": _torus_keypoints,
 }
 _RING_EDGES = [("+x", "+y"), ("+y", "-x"), ("-x", "-y"), ("-y", "+x")]
 
@@ -219,13 +297,17 @@ def keypoint_skeleton(shape: str, names: list[str]) -> list[tuple[str, str]]:
         corners = [n for n in names if n.startswith("corner_")]
         return [(a, b) for i, a in enumerate(corners) for b in corners[i + 1:]
                 if sum(x != y for x, y in zip(a[7:], b[7:])) == 1]
+    if shape == "bracket":
+        return [(f"heel_{side}", f"{end}_{side}") for side in ("+y", "-y") for end in ("flange_tip", "leg_tip")] + \
+            [(f"{point}_+y", f"{point}_-y") for point in ("heel", "flange_tip", "leg_tip")]
     edges = []
     for prefix in sorted({n.rsplit("_", 1)[0] for n in names if n[-2:] in ("+x", "+y", "-x", "-y") and "_" in n}):
         edges += [(f"{prefix}_{a}", f"{prefix}_{b}") for a, b in _RING_EDGES]
-    axis = {"cylinder": ("top_center", "bottom_center"), "bottle": ("base_center", "cap_top"),
-            "mug": ("base_center", "rim_center"), "bowl": ("base_center", "inner_bottom"),
-            "ellipsoid": ("top", "bottom")}[shape]
-    edges.append(axis)
+    axis = {"cylinder": ("top_center", "bottom_center"), "tube": ("top_center", "bottom_center"),
+            "bottle": ("base_center", "cap_top"), "mug": ("base_center", "rim_center"),
+            "bowl": ("base_center", "inner_bottom"), "ellipsoid": ("top", "bottom")}.get(shape)
+    if axis:
+        edges.append(axis)
     if shape == "mug":
         edges += [("handle_top", "handle_outer"), ("handle_outer", "handle_bottom")]
     if shape == "ellipsoid":
@@ -262,14 +344,14 @@ def keypoint_symmetries(shape: str, names: list[str]) -> dict[str, list[int] | s
     if shape in ("box", "ellipsoid"):  # a box and a three-axis ellipsoid: half turns about each axis
         return {"rot_z_180": rotate(rot_z_180), "rot_x_180": rotate(rot_x_180),
                 "rot_y_180": rotate(lambda n: rot_x_180(rot_z_180(n)))}
-    if shape == "cylinder":
+    if shape in ("cylinder", "tube", "torus"):
         return {"rot_z": "continuous", "rot_x_180": rotate(rot_x_180)}
     if shape in ("bottle", "bowl"):
         return {"rot_z": "continuous"}
-    return {}  # the mug's handle breaks every rotation
+    return {}  # the mug's handle and the bracket's unequal legs break every rotation
 
 
-# --- superquadric parts (SPEC 7), in the builder's frame: (eps1, eps2, (a_x, a_y, a_z), centre) ----
+# --- superquadric parts (SPEC 7), in the builder's frame: (eps1, eps2, (a_x, a_y, a_z), centre[, yaw]) ----
 # Box, can and fruit are single exact parts; bottle, mug and bowl are approximations whose fit
 # quality is reported per category.
 
@@ -305,9 +387,34 @@ def _bowl_parts_sq(radius_m, height_m, wall_m):
     return [(0.5, 1.0, (0.85 * radius_m, 0.85 * radius_m, height_m / 2), (0.0, 0.0, height_m / 2))]
 
 
+def _ring_segments_sq(mid_radius, radial_half, height_half, eps1, eps2, segments: int = 8):
+    """A ring as ``segments`` pieces around z, each turned to face outwards (5-tuples with a yaw)."""
+    tangential_half = math.pi * mid_radius / segments * 1.05  # a little overlap closes the gaps
+    return [(eps1, eps2, (radial_half, tangential_half, height_half),
+             (mid_radius * math.cos(a), mid_radius * math.sin(a), 0.0), a)
+            for a in np.linspace(0.0, 2 * math.pi, segments, endpoint=False)]
+
+
+def _tube_parts_sq(radius_m, height_m, wall_m):
+    w = min(wall_m, 0.5 * radius_m)
+    return _ring_segments_sq(radius_m - w / 2, w / 2, height_m / 2, 0.1, 0.1)
+
+
+def _bracket_parts_sq(length_m, width_m, height_m, thickness_m):
+    t = _l_profile(length_m, height_m, thickness_m)[2, 1]
+    return [(0.1, 0.1, (length_m / 2, width_m / 2, t / 2), (length_m / 2, 0.0, t / 2)),
+            (0.1, 0.1, (t / 2, width_m / 2, (height_m - t) / 2), (t / 2, 0.0, (height_m + t) / 2))]
+
+
+def _torus_parts_sq(major_radius_m, minor_radius_m):
+    r = min(minor_radius_m, 0.8 * major_radius_m)
+    return _ring_segments_sq(major_radius_m, r, r, 1.0, 1.0)
+
+
 SUPERQUADRIC_PARTS: dict[str, Callable[..., list]] = {
     "box": _box_parts_sq, "cylinder": _cylinder_parts_sq, "ellipsoid": _ellipsoid_parts_sq,
     "bottle": _bottle_parts_sq, "mug": _mug_parts_sq, "bowl": _bowl_parts_sq,
+    "tube": _tube_parts_sq, "bracket": _bracket_parts_sq, "torus": _torus_parts_sq,
 }
 
 
@@ -327,7 +434,7 @@ def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.T
 
 
 def object_superquadric_parts(shape: str, dimensions: dict[str, float]) -> list[tuple]:
-    """[(eps1, eps2, (a_x, a_y, a_z), centre)] in the object frame (origin at the centre of mass)."""
+    """[(eps1, eps2, (a_x, a_y, a_z), centre, yaw about z)] in the object frame (origin at the centre of mass)."""
     return list(_cached_geometry(shape, tuple(sorted(dimensions.items())))[2][1])
 
 
@@ -346,8 +453,8 @@ def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, li
     parts = [p - centre for p in COLLISION_PARTS[shape](**dimensions)] if shape in COLLISION_PARTS else []
     named = KEYPOINTS[shape](**dimensions)
     keypoints = ([n for n, _ in named], np.array([p for _, p in named], dtype=float) - centre)
-    superquadrics = [(e1, e2, scale, tuple(np.asarray(c) - centre)) for e1, e2, scale, c
-                     in SUPERQUADRIC_PARTS[shape](**dimensions)]
+    superquadrics = [(part[0], part[1], part[2], tuple(np.asarray(part[3]) - centre), part[4] if len(part) > 4 else 0.0)
+                     for part in SUPERQUADRIC_PARTS[shape](**dimensions)]
     return mesh, parts, (keypoints, superquadrics)
 
 

@@ -22,17 +22,20 @@ def test_template_meshes_are_closed_centred_and_sized(template):
         # origin at the centre of mass (an independent estimate: trimesh's own mass properties)
         assert np.linalg.norm(mesh.center_mass) < 1e-6
         extent = mesh.extents.max()
-        assert 0.02 < extent < 0.3  # realistic household object sizes, metres
+        assert 0.02 < extent < 0.4  # realistic household object sizes (the YCB hammer is 0.33 m), metres
         for part in build_collision_parts(template.name, dims):
             assert part.is_convex
-            # every convex piece hugs the surface: its points lie within 3 mm of the visual mesh
-            distance = np.abs(trimesh.proximity.signed_distance(mesh, part.vertices))
-            assert distance.max() < 3e-3
+            # no convex piece sticks out of the visual mesh by more than 3 mm (or the object would
+            # hover); hand-made procedural pieces also hug the surface from inside
+            signed = trimesh.proximity.signed_distance(mesh, part.vertices)  # > 0 inside
+            assert (-signed).max() < 3e-3
+            if template.shape is not None:
+                assert np.abs(signed).max() < 3e-3
 
 
-def test_at_least_six_classes_with_unique_ids():
+def test_at_least_ten_procedural_classes_with_unique_ids():
     templates = all_templates()
-    assert len(templates) >= 6
+    assert len([t for t in templates if t.shape is not None]) >= 10
     assert len({t.category_id for t in templates}) == len(templates)
 
 

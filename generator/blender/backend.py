@@ -52,8 +52,7 @@ def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, Physics
 
     start = time.perf_counter()
     passive = {bin_obj: "MESH", table_obj: "BOX"}
-    masses = {objects[i.instance_id].name: max(i.mesh().volume, 1e-6) * physics.DENSITY_KG_M3
-              for i in recipe.objects}
+    bodies = {objects[i.instance_id].name: physics.BodyParams(i.mass_kg(), i.friction()) for i in recipe.objects}
     dropped: list = []
     waves = []
     for wave in sorted({i.wave for i in recipe.objects}):
@@ -66,7 +65,7 @@ def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, Physics
             scene_build.place(objects[inst.instance_id], (x, y, base + dz), inst.spawn_quaternion)
             dropped.append(objects[inst.instance_id])
         with compat.silenced_output():
-            report = physics.simulate_wave(scene, dropped, masses, passive, config.physics, wave)
+            report = physics.simulate_wave(scene, dropped, bodies, passive, config.physics, wave)
         waves.append({"wave": report.wave, "frames": report.frames, "settled": report.settled})
 
     poses, removed = {}, []

@@ -9,7 +9,10 @@ import numpy as np
 from generator.blender import compat
 from generator.config import PhysicsConfig
 
-DENSITY_KG_M3 = 600.0  # mass only sets the ratios between objects; one density keeps them plausible
+@dataclass(frozen=True)
+class BodyParams:
+    mass_kg: float
+    friction: float | None  # None: the config's
 
 
 @dataclass
@@ -27,20 +30,21 @@ def _speeds(prev: np.ndarray, cur: np.ndarray, fps: int) -> tuple[float, float]:
     return float(linear.max()), float((np.arccos(cos) * fps).max())
 
 
-def _setup_body(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, mass: float | None = None) -> None:
+def _setup_body(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, params: BodyParams | None = None,
+                mass: bool = True) -> None:
     body = compat.rigid_body_add(world, obj, body_type)
     body.collision_shape = shape
     body.use_margin = True
     body.collision_margin = cfg.collision_margin_m
-    body.friction = cfg.friction
+    body.friction = params.friction if params and params.friction is not None else cfg.friction
     body.restitution = cfg.restitution
     body.linear_damping = cfg.linear_damping
     body.angular_damping = cfg.angular_damping
-    if mass is not None:
-        body.mass = mass
+    if params is not None and mass:
+        body.mass = params.mass_kg
 
 
-def simulate_wave(scene, dynamic: list, masses: dict, passive: dict, cfg: PhysicsConfig, wave: int) -> WaveReport:
+def simulate_wave(scene, dynamic: list, bodies: dict, passive: dict, cfg: PhysicsConfig, wave: int) -> WaveReport:
     """Drop ``dynamic`` objects from their current poses onto ``passive`` ones; leave them as static poses.
 
     passive maps object -> collision shape. A dynamic object with children collides as the
@@ -62,9 +66,9 @@ def simulate_wave(scene, dynamic: list, masses: dict, passive: dict, cfg: Physic
         _setup_body(world, obj, "PASSIVE", shape, cfg)
     for obj in dynamic:
         parts = list(obj.children)
-        _setup_body(world, obj, "ACTIVE", "COMPOUND" if parts else "CONVEX_HULL", cfg, masses[obj.name])
-        for part in parts:
-            _setup_body(world, part, "ACTIVE", "CONVEX_HULL", cfg)
+        _setup_body(world, obj, "ACTIVE", "COMPOUND" if parts else "CONVEX_HULL", cfg, bodies[obj.name])
+        for part in parts:  # Bullet's compound takes its friction from the children
+            _setup_body(world, part, "ACTIVE", "CONVEX_HULL", cfg, bodies[obj.name], mass=False)
 
     scene.frame_set(1)
     previous = np.array([np.array(o.matrix_world) for o in dynamic])

@@ -9,6 +9,7 @@ from mathutils import Matrix, Quaternion, Vector
 from generator.blender import compat
 from generator.camera import T_CV_FROM_BLENDER, look_at
 from generator.recipe import Lighting, ObjectInstance, SceneRecipe
+from generator.templates import MaterialParams
 
 TABLE_HALF_SIZE_M = 1.5
 TABLE_THICKNESS_M = 0.04
@@ -52,6 +53,55 @@ def _add_colour_variation(mat, bsdf, scale: float, variation: float) -> None:
     links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
 
 
+def _add_pattern(mat, bsdf, m: MaterialParams) -> None:
+    """A procedural surface look in the object's own coordinates (it moves with the object):
+    printed-label blocks, stripes, speckles, mottling or wood grain between two colours."""
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    coords = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.inputs["Location"].default_value = (m.pattern_seed, 0.37 * m.pattern_seed, 0.0)
+    links.new(coords.outputs["Object"], mapping.inputs["Vector"])
+    mix = nodes.new("ShaderNodeValToRGB")
+    mix.color_ramp.elements[0].color = (*m.base_color, 1.0)
+    mix.color_ramp.elements[1].color = (*m.pattern_color, 1.0)
+    if m.pattern == "mottled":  # the base colour, darker and lighter in soft blobs
+        texture = nodes.new("ShaderNodeTexNoise")
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        mix.color_ramp.elements[0].color = (*(0.75 * c for c in m.base_color), 1.0)
+        mix.color_ramp.elements[1].color = (*(min(1.0, 1.2 * c) for c in m.base_color), 1.0)
+        factor = texture.outputs["Fac"]
+    elif m.pattern == "label":  # rows of blocks of varying shade read as print at bin distance
+        texture = nodes.new("ShaderNodeTexBrick")
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        texture.inputs["Mortar Size"].default_value = 0.015
+        texture.inputs["Color1"].default_value = (0.0, 0.0, 0.0, 1.0)
+        texture.inputs["Color2"].default_value = (0.6, 0.6, 0.6, 1.0)
+        texture.inputs["Mortar"].default_value = (1.0, 1.0, 1.0, 1.0)
+        factor = texture.outputs["Color"]
+    elif m.pattern == "stripes":
+        texture = nodes.new("ShaderNodeTexWave")
+        texture.bands_direction = "Z"
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        mix.color_ramp.interpolation = "CONSTANT"
+        mix.color_ramp.elements[1].position = 0.5
+        factor = texture.outputs["Fac"]
+    elif m.pattern == "speckled":
+        texture = nodes.new("ShaderNodeTexNoise")
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        mix.color_ramp.interpolation = "CONSTANT"
+        mix.color_ramp.elements[1].position = 0.62
+        factor = texture.outputs["Fac"]
+    else:  # wood: distorted rings
+        texture = nodes.new("ShaderNodeTexWave")
+        texture.wave_type = "RINGS"
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        texture.inputs["Distortion"].default_value = 4.0
+        factor = texture.outputs["Fac"]
+    links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+    links.new(factor, mix.inputs["Fac"])
+    links.new(mix.outputs["Color"], bsdf.inputs["Base Color"])
+
+
 def build_bin(recipe: SceneRecipe):
     mesh = recipe.bin.mesh()
     obj = mesh_object("bin", mesh.vertices, mesh.faces)
@@ -81,7 +131,9 @@ def build_object(instance: ObjectInstance):
     obj.data.polygons.foreach_set("use_smooth", [True] * len(obj.data.polygons))
     obj.data.set_sharp_from_angle(angle=np.radians(35.0))
     m = instance.material
-    mat, _ = _principled(f"mat_{instance.instance_id:03d}", m.base_color, m.roughness, m.metallic)
+    mat, bsdf = _principled(f"mat_{instance.instance_id:03d}", m.base_color, m.roughness, m.metallic)
+    if m.pattern != "plain":
+        _add_pattern(mat, bsdf, m)
     obj.data.materials.append(mat)
     obj.rotation_mode = "QUATERNION"
     for k, part in enumerate(instance.collision_parts()):

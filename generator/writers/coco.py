@@ -6,7 +6,7 @@ from __future__ import annotations
 from generator.labels.annotate import ViewLabels
 from generator.recipe import SceneRecipe, View
 from generator.records import rounded
-from generator.templates import all_templates, keypoint_schema, superquadric_schema
+from generator.templates import category_record, load_template
 
 MAX_VIEWS_PER_SCENE = 1000
 MAX_INSTANCES_PER_VIEW = 1000
@@ -81,10 +81,11 @@ def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> l
     ]
 
 
-def categories() -> list[dict]:
-    return [{"id": t.category_id, "name": t.name, "supercategory": t.supercategory, **keypoint_schema(t),
-             **superquadric_schema(t.name)} for t in all_templates()]
+def categories(class_names: list[str]) -> list[dict]:
+    """The config's classes, by category id (the config checks that the ids are unique)."""
+    chosen = sorted((load_template(name) for name in class_names), key=lambda t: t.category_id)
+    return [category_record(t) for t in chosen]
 
 
-def dataset(images: list[dict], annotations: list[dict], info: dict) -> dict:
-    return {"info": info, "images": images, "annotations": annotations, "categories": categories()}
+def dataset(images: list[dict], annotations: list[dict], info: dict, class_names: list[str]) -> dict:
+    return {"info": info, "images": images, "annotations": annotations, "categories": categories(class_names)}

@@ -1,0 +1,296 @@
+"""Robust superquadric fitting in the EMS style (pure numpy/scipy), and part fits for whole meshes.
+
+One part: the points' radial distances to the superquadric follow a mixture of an isotropic 3D
+Gaussian (inliers; 3D so that it is a density per cubic metre like the uniform outlier term over
+the points' bounding box) and a uniform outlier density. The E-step gives each point its inlier
+probability; the M-step is a bounded least-squares fit (scipy) of the weighted radial distances,
+then sigma and the outlier share are re-estimated. Local minima are escaped by re-running from
+similarity candidates (SPEC 7): the dual shape, and the z axis swapped with x or y (axis
+mismatch); the candidate with the highest likelihood wins.
+
+A mesh: its convex decomposition (coacd, ``generator.meshes``) splits it into parts; points
+sampled on the original surface go to their nearest part; parts below a volume share are dropped
+and the smallest are merged until at most ``max_parts`` remain; each part is fitted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import trimesh
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from generator.labels.superquadrics import EPS_RANGE, Superquadric, canonical, duality_scale_factor, fit_quality
+
+FIT_VERSION = 1  # part of the cache key: bump when the fitting changes its results
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    max_parts: int = 6
+    min_volume_share: float = 0.03
+    merge_gain: float = 0.02  # merge two parts when their joint hull adds less than this share of volume
+    cut_face_depth_m: float = 0.0015  # hull samples this deep inside the mesh lie on a cut between parts
+    points: int = 6000  # sampled on the mesh surface for the whole object
+    max_points_per_part: int = 5000
+    em_iterations: int = 8
+    coarse_points: int = 500
+    refine_iterations: int = 4
+    switch_rounds: int = 2
+
+
+@dataclass(frozen=True)
+class PartFit:
+    sq: Superquadric
+    inlier_share: float
+    sigma_m: float
+    log_likelihood: float
+
+
+@dataclass(frozen=True)
+class MeshFit:
+    parts: list[Superquadric]  # canonical, object frame
+    quality: dict  # chamfer_l1_m, hausdorff95_m
+
+
+def _rodrigues(v: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (scipy's Rotation costs more than the residual itself)."""
+    angle = math.sqrt(float(v @ v))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = v / angle
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * cross + (1 - math.cos(angle)) * (cross @ cross)
+
+
+def _params_to_sq(x: np.ndarray, R0: np.ndarray) -> Superquadric:
+    R = R0 @ _rodrigues(x[5:8])
+    return Superquadric(float(x[0]), float(x[1]), (float(x[2]), float(x[3]), float(x[4])), R, x[8:11].copy())
+
+
+def _radial(x: np.ndarray, R0: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Radial distance (the EMS residual), guarded against overflow far from the surface."""
+    e1, e2 = x[0], x[1]
+    local = (points - x[8:11]) @ (R0 @ _rodrigues(x[5:8]))
+    p = np.maximum(np.abs(local) / x[2:5], 1e-9)
+    with np.errstate(over="ignore"):
+        xy = (p[:, 0] ** (2 / e2) + p[:, 1] ** (2 / e2)) ** (e2 / e1)
+        f = np.minimum(xy + p[:, 2] ** (2 / e1), 1e12)
+    return np.sqrt(np.einsum("ij,ij->i", local, local)) * (1.0 - f ** (-e1 / 2))
+
+
+def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exponents in EPS_RANGE; the shape no larger than the points' extent and centred among
+    them (otherwise a huge superquadric can pass a flat patch through its face)."""
+    low, high = points.min(axis=0), points.max(axis=0)
+    half = 0.6 * float(np.linalg.norm(high - low))
+    lo = np.r_[EPS_RANGE[0], EPS_RANGE[0], [1e-4] * 3, [-2 * math.pi] * 3, low]
+    hi = np.r_[EPS_RANGE[1], EPS_RANGE[1], [half] * 3, [2 * math.pi] * 3, high]
+    return lo, hi
+
+
+def _clip_into(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    margin = 1e-6 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return np.clip(x, lo + margin, hi - margin)
+
+
+def _ems(points: np.ndarray, start: Superquadric, outlier_density: float, iterations: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """EM from ``start``: returns (parameters, frame R0, log-likelihood)."""
+    R0 = np.asarray(start.R, float)
+    x = np.r_[start.eps1, start.eps2, start.scale, np.zeros(3), start.t]
+    size = float(np.ptp(points, axis=0).max())
+    lo, hi = _bounds(points)
+    x = _clip_into(x, lo, hi)
+    sigma2 = (0.05 * size) ** 2
+    w_out = 0.3
+    log_likelihood = -np.inf
+    for _ in range(iterations):
+        d = _radial(x, R0, points)
+        gauss = np.exp(-d ** 2 / (2 * sigma2)) / (2 * math.pi * sigma2) ** 1.5
+        inlier = (1 - w_out) * gauss
+        z = inlier / (inlier + w_out * outlier_density + 1e-300)
+        weights = np.sqrt(z)
+        result = least_squares(lambda v: weights * _radial(v, R0, points), x, bounds=(lo, hi), method="trf",
+                               x_scale="jac", max_nfev=40, ftol=1e-8, xtol=1e-8)
+        x = result.x
+        d = _radial(x, R0, points)
+        sigma2 = max(float(np.sum(z * d ** 2) / (3 * max(z.sum(), 1e-9))), (1e-5 * size) ** 2)
+        w_out = float(np.clip(1 - z.mean(), 0.01, 0.9))
+        gauss = np.exp(-d ** 2 / (2 * sigma2)) / (2 * math.pi * sigma2) ** 1.5
+        new_ll = float(np.sum(np.log((1 - w_out) * gauss + w_out * outlier_density + 1e-300)))
+        if abs(new_ll - log_likelihood) < 1e-4 * abs(new_ll):
+            log_likelihood = new_ll
+            break
+        log_likelihood = new_ll
+    # rotations are re-based into R0 so candidates start from a clean frame
+    R = R0 @ _rodrigues(x[5:8])
+    x = x.copy()
+    x[5:8] = 0.0
+    return x, R, log_likelihood
+
+
+def _pca_starts(points: np.ndarray) -> list[Superquadric]:
+    """Ellipsoids on the points' principal axes, each axis once as z, with robust centre and scales."""
+    centre = np.median(points, axis=0)
+    _, vectors = np.linalg.eigh(np.cov((points - centre).T))
+    starts = []
+    for z_axis in range(3):
+        order = [(z_axis + 1) % 3, (z_axis + 2) % 3, z_axis]
+        R = vectors[:, order]
+        if np.linalg.det(R) < 0:
+            R[:, 0] *= -1
+        local = (points - centre) @ R
+        scale = tuple(float(max(np.percentile(np.abs(local[:, k]), 95), 1e-4)) for k in range(3))
+        starts.append(Superquadric(1.0, 1.0, scale, R, centre))
+    return starts
+
+
+def _switch_candidates(sq: Superquadric) -> list[Superquadric]:
+    """Similar shapes the optimiser cannot walk to: the dual, and z swapped with x or with y."""
+    a = np.asarray(sq.scale)
+    R = np.asarray(sq.R)
+    mean_xy = (a[0] + a[1]) / 2 * duality_scale_factor(sq.eps2)
+    turn = Rotation.from_euler("z", math.pi / 4).as_matrix()
+    candidates = [Superquadric(sq.eps1, 2 - sq.eps2, (mean_xy, mean_xy, a[2]), R @ turn, sq.t)]
+    for axis in (0, 1):  # a cyclic relabelling keeps the frame right-handed
+        order = [(axis + 1) % 3, (axis + 2) % 3, axis]
+        eps = (sq.eps1 + sq.eps2) / 2
+        candidates.append(Superquadric(eps, eps, tuple(a[order]), R[:, order], sq.t))
+    return candidates
+
+
+def fit_superquadric(points: np.ndarray, settings: FitSettings = FitSettings()) -> PartFit:
+    """One superquadric for a point set that may hold noise and outliers."""
+    points = np.asarray(points, float)
+    extent = np.ptp(points, axis=0)
+    outlier_density = 1.0 / float(np.prod(np.maximum(extent, 1e-3 * extent.max())))
+    # Starts and switch candidates are compared on a subsample; only the winner sees every point.
+    coarse = points
+    if len(points) > settings.coarse_points:
+        coarse = points[np.random.default_rng(0).choice(len(points), settings.coarse_points, replace=False)]
+
+    def run(start: Superquadric, on: np.ndarray = coarse, iterations: int = settings.em_iterations):
+        x, R, ll = _ems(on, start, outlier_density, iterations)
+        return _params_to_sq(x, R), ll
+
+    best_sq, best_ll = max((run(s) for s in _pca_starts(points)), key=lambda r: r[1])
+    for _ in range(settings.switch_rounds):
+        improved = False
+        for candidate in _switch_candidates(best_sq):
+            sq, ll = run(candidate)
+            if ll > best_ll + 1e-6 * abs(best_ll):
+                best_sq, best_ll, improved = sq, ll, True
+        if not improved:
+            break
+    if coarse is not points:
+        best_sq, best_ll = run(best_sq, points, settings.refine_iterations)
+    d = best_sq.radial_distance(points)
+    sigma = float(np.sqrt(np.median(d ** 2)))
+    return PartFit(best_sq, float(np.mean(np.abs(d) < 3 * max(sigma, 1e-4))), sigma, best_ll)
+
+
+def _assign_to_parts(points: np.ndarray, hulls: list[trimesh.Trimesh]) -> np.ndarray:
+    """Index of the convex part each surface point is nearest to (distance 0 inside a part)."""
+    distances = [np.maximum(-trimesh.proximity.signed_distance(hull, points), 0.0) for hull in hulls]
+    return np.argmin(np.asarray(distances), axis=0)
+
+
+def merge_parts(parts: list[np.ndarray], settings: FitSettings) -> list[trimesh.Trimesh]:
+    """Convex parts that each add something: parts under ``min_volume_share`` dropped, then the
+    pair whose joint hull adds least volume merged while it adds under ``merge_gain`` (or while
+    more than ``max_parts`` remain)."""
+    hulls = [trimesh.convex.convex_hull(p) for p in parts]
+    total = sum(h.volume for h in hulls)
+    hulls = [h for h in hulls if h.volume >= settings.min_volume_share * total] or [max(hulls, key=lambda h: h.volume)]
+    while len(hulls) > 1:
+        best = None
+        for i in range(len(hulls)):
+            for j in range(i + 1, len(hulls)):
+                joint = trimesh.convex.convex_hull(np.vstack([hulls[i].vertices, hulls[j].vertices]))
+                gain = joint.volume / (hulls[i].volume + hulls[j].volume) - 1
+                if best is None or gain < best[0]:
+                    best = (gain, i, j, joint)
+        gain, i, j, joint = best
+        if gain >= settings.merge_gain and len(hulls) <= settings.max_parts:
+            break
+        hulls = [h for k, h in enumerate(hulls) if k not in (i, j)] + [joint]
+    return hulls
+
+
+def split_into_parts(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: FitSettings,
+                     seed: int = 0) -> list[np.ndarray]:
+    """One closed point set per kept part: the points sampled on the original surface that are
+    nearest to it, plus samples of its cut faces (hull faces inside the mesh), so that every
+    part's surface is complete and its fit well posed."""
+    points, _ = trimesh.sample.sample_surface(mesh, settings.points, seed=seed)
+    if len(parts) <= 1:
+        return [points]
+    hulls = merge_parts(parts, settings)
+    if len(hulls) == 1:
+        return [points]
+    label = _assign_to_parts(points, hulls)
+    density = settings.points / mesh.area
+    result = []
+    for k, hull in enumerate(hulls):
+        samples, _ = trimesh.sample.sample_surface(hull, max(int(density * hull.area), 50), seed=seed + k)
+        cut = samples[trimesh.proximity.signed_distance(mesh, samples) > settings.cut_face_depth_m]
+        own = points[label == k]
+        if len(own) >= 20:
+            result.append(np.vstack([own, cut]))
+    return result
+
+
+def fit_mesh(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: FitSettings = FitSettings()) -> MeshFit:
+    """Canonical superquadric parts (sorted by volume, largest first) of a mesh and their fit quality."""
+    rng = np.random.default_rng(0)
+    fitted = []
+    for part_points in split_into_parts(mesh, parts, settings):
+        if len(part_points) > settings.max_points_per_part:
+            part_points = part_points[rng.choice(len(part_points), settings.max_points_per_part, replace=False)]
+        fitted.append(canonical(fit_superquadric(part_points, settings).sq))
+    fitted.sort(key=lambda sq: -sq.volume())
+    return MeshFit(fitted, fit_quality(mesh, fitted))
+
+
+def _record(fit: MeshFit) -> dict:
+    return {"parts": [p.to_record() for p in fit.parts], "quality": fit.quality}
+
+
+def _from_record(data: dict) -> MeshFit:
+    parts = [Superquadric(p["eps1"], p["eps2"], tuple(p["scale"]), np.asarray(p["R"]), np.asarray(p["t"])) for p in data["parts"]]
+    return MeshFit(parts, data["quality"])
+
+
+def cache_key(digest: str, settings: FitSettings) -> str:
+    import hashlib
+
+    return hashlib.sha256(f"{digest}|{settings}|fit v{FIT_VERSION}".encode()).hexdigest()[:20]
+
+
+def cached_mesh_fit(mesh: trimesh.Trimesh, settings: FitSettings = FitSettings(), cache_dir=None) -> MeshFit:
+    """``fit_mesh`` of a watertight mesh in its own frame, cached by its content (generator.meshes)."""
+    from generator import meshes
+
+    key = cache_key(meshes.mesh_digest(mesh), settings)
+    found = meshes.cached_json("sqfit", key)
+    if found is None:
+        found = _record(fit_mesh(mesh, meshes.convex_decomposition(mesh, cache_dir), settings))
+        meshes.store_json("sqfit", key, found, cache_dir)
+    return _from_record(found)
+
+
+@lru_cache(maxsize=None)
+def class_fit(template_name: str) -> MeshFit:
+    """The fitted parts of a mesh class at scale 1, in its object frame (origin at the centre of mass)."""
+    from generator import templates
+
+    template = templates.load_template(template_name)
+    mesh, centre = templates.class_mesh(template)
+    fit = cached_mesh_fit(mesh)
+    shift = np.eye(4)
+    shift[:3, 3] = -centre
+    return MeshFit([p.transformed(shift) for p in fit.parts], fit.quality)

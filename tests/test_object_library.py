@@ -1,0 +1,163 @@
+"""The object library: YCB classes, procedural classes, user meshes and their failure modes."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from generator import meshes, shapes, templates
+from generator.config import ConfigError, load_config, validate
+
+METAGRASPNET_YCB = [
+    "003_cracker_box", "004_sugar_box", "008_pudding_box", "009_gelatin_box", "002_master_chef_can",
+    "005_tomato_soup_can", "007_tuna_fish_can", "010_potted_meat_can", "006_mustard_bottle", "021_bleach_cleanser",
+    "011_banana", "013_apple", "014_lemon", "016_pear", "017_orange", "015_peach", "018_plum", "024_bowl", "025_mug",
+    "019_pitcher_base", "035_power_drill", "037_scissors", "040_large_marker", "036_wood_block", "061_foam_brick",
+]
+YCB_CLASSES = [t for t in templates.all_templates() if t.mesh is not None and t.mesh.file.startswith("ycb:")]
+
+
+def test_the_25_metagraspnet_ycb_classes_are_shipped():
+    assert set(METAGRASPNET_YCB) <= {t.name for t in YCB_CLASSES}
+
+
+@pytest.mark.parametrize("template", YCB_CLASSES, ids=lambda t: t.name)
+def test_every_ycb_class_loads_closed_with_keypoints_in_its_box(template):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", meshes.MeshRepairWarning)
+        geometry = templates.instance_geometry(template.name, {"scale": 1.0})
+    mesh = geometry.mesh
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+    lo, hi = mesh.bounds
+    assert np.all(geometry.keypoints >= lo - 1e-3) and np.all(geometry.keypoints <= hi + 1e-3)
+    schema = templates.keypoint_schema(template)
+    assert len(schema["keypoints"]) == len(geometry.keypoints) >= 3
+    # every declared symmetry maps the object onto itself: its surface points onto its surface
+    samples = mesh.sample(300, seed=0)
+    for name, sym in templates.class_symmetries(template).items():
+        angle = sym.angle_deg if sym.angle_deg is not None else 37.0
+        moved = samples @ templates._rotation(sym.axis, angle).T
+        assert np.median(np.abs(trimesh.proximity.signed_distance(mesh, moved))) < 0.004, name
+
+
+def test_fitted_parts_are_shipped_for_every_ycb_class(monkeypatch):
+    def refuse(*_):
+        raise AssertionError("a YCB fit or decomposition was computed instead of read from assets/cache")
+
+    monkeypatch.setattr(meshes, "compute_decomposition", refuse)
+    from generator.labels import superquadric_fit
+
+    monkeypatch.setattr(superquadric_fit, "fit_mesh", refuse)
+    superquadric_fit.class_fit.cache_clear()
+    for template in YCB_CLASSES:
+        fit = superquadric_fit.class_fit(template.name)
+        assert fit.parts and fit.quality["chamfer_l1_m"] < 0.012, (template.name, fit.quality)
+
+
+def _write_box(path, size=(0.06, 0.04, 0.03)):
+    trimesh.creation.box(extents=size).export(path)
+    return path
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".glb"])
+def test_user_mesh_formats_become_classes(tmp_path, suffix):
+    _write_box(tmp_path / f"widget{suffix}")
+    (names,) = [templates.register_mesh_classes([str(tmp_path / f"widget{suffix}")])]
+    assert names == ["widget"]
+    geometry = templates.instance_geometry("widget", {"scale": 1.0})
+    assert np.allclose(sorted(geometry.mesh.extents), [0.03, 0.04, 0.06], atol=1e-6)
+    assert np.linalg.norm(geometry.mesh.center_mass) < 1e-9
+
+
+def test_sidecar_sets_units_mass_keypoints_and_symmetries(tmp_path):
+    _write_box(tmp_path / "plate.stl", size=(80.0, 60.0, 10.0))  # millimetres
+    (tmp_path / "plate.yaml").write_text(yaml.safe_dump({
+        "name": "steel_plate", "category_id": 77, "units": "mm", "mass_kg": 0.4, "friction": 0.3,
+        "keypoints": {"top": [0, 0, 0.005], "bottom": [0, 0, -0.005]}, "skeleton": [["top", "bottom"]],
+        "symmetries": {"flip": {"axis": [1, 0, 0], "angle_deg": 180}},
+        "material": {"palette": [[0.6, 0.6, 0.6]], "metallic": [0.9, 1.0]},
+    }, sort_keys=False), encoding="utf-8")
+    config = validate({"objects": {"mesh_paths": [str(tmp_path / "plate.stl")], "classes": {"steel_plate": 1}}}, "test")
+    assert config.objects.classes == {"steel_plate": 1}
+    template = templates.load_template("steel_plate")
+    assert template.category_id == 77 and template.friction == 0.3
+    assert templates.instance_mass_kg("steel_plate", {"scale": 1.0}) == pytest.approx(0.4)
+    geometry = templates.instance_geometry("steel_plate", {"scale": 1.0})
+    assert np.allclose(sorted(geometry.mesh.extents), [0.01, 0.06, 0.08])
+    schema = templates.keypoint_schema(template)
+    assert schema["keypoints"] == ["top", "bottom"] and schema["skeleton"] == [[1, 2]]
+    assert schema["symmetries"] == {"flip": [1, 0]}  # the half turn about x swaps top and bottom
+
+
+def test_a_folder_in_the_ycb_download_layout_gives_one_class_per_folder(tmp_path):
+    for name in ("900_red_block", "901_blue_block"):
+        (tmp_path / name / "google_16k").mkdir(parents=True)
+        _write_box(tmp_path / name / "google_16k" / "textured.obj")
+    assert templates.register_mesh_classes([str(tmp_path)]) == ["900_red_block", "901_blue_block"]
+
+
+def test_a_concave_user_mesh_collides_as_its_cached_decomposition(tmp_path, monkeypatch):
+    monkeypatch.setenv("BINSYNTH_CACHE_DIR", str(tmp_path / "cache"))
+    tray = shapes.bowl(radius_m=0.06, height_m=0.04, wall_m=0.005)  # any concave, closed mesh
+    tray.export(tmp_path / "tray.stl")
+    templates.register_mesh_classes([str(tmp_path / "tray.stl")])
+    assert templates.load_template("tray").collision == "convex_decomposition"
+    parts = templates.build_collision_parts("tray", {"scale": 1.0})
+    assert len(parts) >= 2 and all(p.is_convex for p in parts)
+    assert len(list((tmp_path / "cache").glob("coacd_*.json"))) == 1
+    # a second class from the same mesh reads the cache instead of decomposing again
+    monkeypatch.setattr(meshes, "compute_decomposition", lambda mesh: pytest.fail("decomposed twice"))
+    (tmp_path / "again").mkdir()
+    tray.export(tmp_path / "again" / "tray_copy.stl")
+    templates.register_mesh_classes([str(tmp_path / "again" / "tray_copy.stl")])
+    assert len(templates.build_collision_parts("tray_copy", {"scale": 1.0})) == len(parts)
+
+
+def _open_tube(path):
+    can = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24)
+    can.update_faces(np.abs(can.face_normals[:, 2]) < 0.5)  # drop both caps: large holes no repair fills
+    can.export(path)
+
+
+def _flat_sheet(path):
+    trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0.05, 0.05, 0]], [[0, 1, 2], [1, 3, 2], [0, 2, 1], [1, 2, 3]],
+                    process=False).export(path)
+
+
+@pytest.mark.parametrize("make, file_name, message", [
+    (lambda p: None, "missing.stl", "not found"),
+    (lambda p: p.write_bytes(b"solid nonsense\nthis is not an stl\n"), "garbage.stl", "no triangles"),
+    (lambda p: _write_box(p, size=(2.0, 1.0, 1.0)), "huge_mug.stl", "set 'units'"),
+    (_open_tube, "open_tube.stl", "not closed"),
+    (_flat_sheet, "sheet.ply", "no volume"),
+    (lambda p: p.write_bytes(b"glTF\x02\x00\x00\x00garbage"), "broken.glb", "cannot read mesh"),
+    (lambda p: p.write_text("hello"), "notes.txt", "unsupported mesh format"),
+], ids=["missing", "garbage", "wrong_units", "open", "zero_volume", "broken_glb", "not_a_mesh"])
+def test_broken_user_meshes_fail_in_one_line_when_the_config_is_read(tmp_path, make, file_name, message):
+    path = tmp_path / file_name
+    make(path)
+    config_file = tmp_path / "config.yaml"
+    config_file.write_text(yaml.safe_dump({"objects": {"mesh_paths": [str(path)]}}), encoding="utf-8")
+    with pytest.raises(ConfigError) as error:
+        load_config(config_file)
+    text = str(error.value)
+    assert message in text and "\n" not in text and file_name in text
+
+
+def test_a_repairable_mesh_is_repaired_with_a_warning(tmp_path):
+    box = trimesh.creation.box(extents=(0.05, 0.04, 0.03))
+    doubled = trimesh.Trimesh(box.vertices, np.vstack([box.faces, box.faces[:1], [[0, 0, 1]]]), process=False)
+    doubled.export(tmp_path / "doubled.ply")
+    with pytest.warns(meshes.MeshRepairWarning, match="repaired mesh"):
+        mesh = meshes.load_object_mesh(tmp_path / "doubled.ply")
+    assert mesh.is_watertight and mesh.volume == pytest.approx(0.05 * 0.04 * 0.03)
+
+
+def test_a_user_class_may_not_shadow_a_shipped_template(tmp_path):
+    _write_box(tmp_path / "mug.stl")
+    with pytest.raises(ConfigError, match="taken by a shipped template"):
+        templates.register_mesh_classes([str(tmp_path / "mug.stl")])
