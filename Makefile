@@ -1,28 +1,45 @@
-# Two entry points, each bootstrapping the pinned virtual environment in .venv by itself:
+# Two entry points, each bootstrapping the pinned virtual environments by itself:
 #   make demo   generate a small demo dataset with render_configs/default.yaml into demo_output/
-#   make test   run the test suite (what CI runs)
+#   make test   run the test suite on Blender 5.0 and on Blender 4.5 LTS (what CI runs)
+# and: make addon (the Blender extension zip in dist/), make bench.
 PYTHON ?= python3.11
 VENV := .venv
+VENV45 := .venv-blender45
 STAMP := $(VENV)/.installed
+STAMP45 := $(VENV45)/.installed
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test50 test45 addon bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet --upgrade pip==24.3.1
-	$(VENV)/bin/pip install --quiet -e '.[test]'
+	$(VENV)/bin/pip install --quiet -e '.[test,blender50]'
 	touch $(STAMP)
+
+$(STAMP45): pyproject.toml
+	$(PYTHON) -m venv $(VENV45)
+	$(VENV45)/bin/pip install --quiet --upgrade pip==24.3.1
+	$(VENV45)/bin/pip install --quiet -e '.[test,blender45]'
+	touch $(STAMP45)
 
 setup: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/python -m generator generate --config render_configs/default.yaml --out demo_output --overwrite
 
-test: $(STAMP)
+test: test50 test45
+
+test50: $(STAMP)
 	$(VENV)/bin/python -m pytest
+
+test45: $(STAMP45)
+	$(VENV45)/bin/python -m pytest
+
+addon: $(STAMP)
+	$(VENV)/bin/python scripts/build_extension.py
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_generate.py
 
 clean:
-	rm -rf $(VENV) demo_output
+	rm -rf $(VENV) $(VENV45) demo_output dist

@@ -65,6 +65,14 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("out", type=Path, help="new output directory")
     export.add_argument("--format", choices=("bop",), default="bop")
 
+    fit = sub.add_parser("fit", help="fit superquadric parts to one mesh (or mesh class) and print them")
+    fit.add_argument("mesh", help="a mesh file (OBJ, PLY, STL, glTF/GLB) or a mesh class name such as 025_mug")
+    fit.add_argument("--units", choices=("m", "cm", "mm"), default="m", help="units of the mesh file")
+    fit.add_argument("--max-parts", type=int, default=6, help="at most this many parts")
+    fit.add_argument("--min-volume-share", type=float, default=0.03, help="drop convex parts smaller than this share")
+    fit.add_argument("--ply", type=Path, help="write the fitted shapes as one PLY mesh (metres, mesh file frame)")
+    fit.add_argument("--json", type=Path, help="write parts and quality as JSON")
+
     merge = sub.add_parser("merge", help="merge shard outputs of one config into one dataset")
     merge.add_argument("out", type=Path, help="new output directory")
     merge.add_argument("shards", type=Path, nargs="+", help="shard output directories")
@@ -137,6 +145,50 @@ def _export(args) -> int:
         raise UsageError(f"output directory {args.out} is not empty")
     counts = export_bop(args.dataset, args.out)
     print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
+    return 0
+
+
+def _fit(args) -> int:
+    import time
+
+    import numpy as np
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    from generator import meshes, templates
+    from generator.labels.superquadric_fit import FitSettings, cached_mesh_fit
+    from generator.writers import atomic
+
+    if templates.template_exists(args.mesh) and templates.load_template(args.mesh).mesh is not None:
+        mesh, _ = templates.class_mesh(templates.load_template(args.mesh))
+    elif templates.template_exists(args.mesh):
+        raise UsageError(f"{args.mesh} is a procedural class: its superquadric parts are exact, nothing to fit")
+    else:
+        mesh = meshes.load_object_mesh(Path(args.mesh), args.units)
+    if args.max_parts < 1 or not 0 <= args.min_volume_share < 1:
+        raise UsageError("--max-parts must be >= 1 and --min-volume-share in [0, 1)")
+    settings = FitSettings(max_parts=args.max_parts, min_volume_share=args.min_volume_share)
+    start = time.perf_counter()
+    fit = cached_mesh_fit(mesh, settings)
+    print(f"{args.mesh}: {len(fit.parts)} part(s) in {time.perf_counter() - start:.1f} s "
+          f"(cached by mesh content; frame of the mesh file, millimetres)")
+    print(f"{'part':>4} {'eps1':>6} {'eps2':>6} {'a_x':>8} {'a_y':>8} {'a_z':>8}   centre (mm)            quaternion (w, x, y, z)")
+    for k, part in enumerate(fit.parts):
+        x, y, z, w = Rotation.from_matrix(part.R).as_quat()
+        quaternion = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
+        a = np.asarray(part.scale) * 1000
+        print(f"{k:>4} {part.eps1:6.3f} {part.eps2:6.3f} {a[0]:8.2f} {a[1]:8.2f} {a[2]:8.2f}   "
+              f"{np.array2string(part.t * 1000, precision=1, suppress_small=True):22s} "
+              f"{np.array2string(quaternion, precision=4, suppress_small=True)}")
+    print(f"quality: Chamfer-L1 {fit.quality['chamfer_l1_m'] * 1000:.2f} mm, "
+          f"95% Hausdorff {fit.quality['hausdorff95_m'] * 1000:.2f} mm")
+    if args.ply:
+        union = trimesh.util.concatenate([p.mesh() for p in fit.parts])
+        atomic.write_bytes(args.ply, union.export(file_type="ply"))
+        print(f"wrote {args.ply}")
+    if args.json:
+        atomic.write_json(args.json, {"parts": [p.to_record() for p in fit.parts], "quality": fit.quality})
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -285,7 +337,7 @@ def _config_docs(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses, "worker": _worker, "export": _export,
+    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses, "worker": _worker, "export": _export, "fit": _fit,
                 "merge": _merge, "ray-submit": _ray_submit, "report": _report, "validate": _validate,
                 "config-docs": _config_docs}
     try:

@@ -86,9 +86,17 @@ class BinConfig(Section):
     corner_radius_m: float = Field(0.03, ge=0, description="outer corner radius seen from above")
     color: tuple[float, float, float] = Field((0.62, 0.04, 0.03), description="linear RGB base colour")
     roughness: float = Field(0.45, ge=0, le=1, description="surface roughness (polypropylene)")
+    template_blend: str | None = Field(
+        None, description="an authored scene (.blend saved by the add-on's 'Save scene template', with its "
+                          ".blend.json): its tagged bin, table, spawn volume, lights and cameras replace the "
+                          "procedural bin, table, lights and viewpoints (the fields above are then unused)")
 
     @model_validator(mode="after")
     def _consistent(self):
+        if self.template_blend is not None:
+            from generator.scene_template import load_scene_template
+
+            load_scene_template(self.template_blend)  # a missing or undescribed template fails here, in one line
         half_min = min(self.outer_length_m, self.outer_width_m) / 2
         if self.corner_radius_m >= half_min:
             raise ValueError("corner_radius_m must be smaller than half the outer width")

@@ -87,6 +87,7 @@ def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
     """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
     from generator.templates import build_mesh
 
+    layout.load_dataset_config(root)
     images = {im["id"]: im for im in coco["images"]}
     objects = {}
     for scene_id in sorted({im["scene_id"] for im in coco["images"]}):

@@ -131,12 +131,19 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
                     on_view) -> None:
     """Build, drop, render and label one scene; it appears under its final name only when complete."""
     recipe = sample_scene_recipe(config, scene_id)
+    scene, physics, build_s = backend.build_and_drop(recipe, config)
+    _write_scene(recipe, scene, physics, build_s, config, backend, scenes_root, scratch, times, on_view)
+
+
+def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: float, config: Config, backend,
+                 scenes_root: Path, scratch: str, times: StageTimes, on_view) -> None:
+    """Render and label the recipe's views of a dropped scene; the scene directory appears under
+    its final name only when complete."""
+    scene_id = recipe.scene_id
     final_dir = scenes_root / layout.scene_dir_name(scene_id)
     partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
-
-    scene, physics, build_s = backend.build_and_drop(recipe, config)
     times.scene_build += build_s
     times.physics += physics.seconds
     first_view = times.views
@@ -144,7 +151,7 @@ def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, s
     geometry = scene_geometry(recipe, physics)
     meshes = geometry[0]
     start = time.perf_counter()
-    gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels)
+    gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels, recipe.bin.centre_xy())
     times.labels += time.perf_counter() - start
     for rendered in backend.render_views(scene, recipe, config, scratch):
         image, annotations = _write_view(partial, recipe, geometry, rendered, config, times)
@@ -208,6 +215,23 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False, shard: l
     summary = finalize(out_dir, config, records, blender_version, times, shard)
     times.writing += time.perf_counter() - start
     return summary
+
+
+def generate_open_scene(config: Config, recipe: SceneRecipe, scene, physics: PhysicsResult, out_dir: Path, *,
+                        overwrite: bool = False) -> GenerationSummary:
+    """Render and label an already built and dropped Blender scene (the add-on's open scene) as a
+    one-scene dataset: the same writers and layout as ``generate``."""
+    from generator.blender import backend
+
+    out_dir = Path(out_dir)
+    times = StageTimes()
+    shard = layout.Shard(0, 1)
+    layout.prepare_output_dir(out_dir, overwrite, layout.run_record(config.to_dict(), shard, generator.__version__))
+    atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
+    with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
+        _write_scene(recipe, scene, physics, 0.0, config, backend, out_dir / layout.SCENES, scratch, times, None)
+    return finalize(out_dir, config, [layout.read_scene_record(out_dir, recipe.scene_id)], backend.blender_version(),
+                    times, shard)
 
 
 def generate_scenes(config: Config, out_dir: Path, scene_ids: list[int], times: StageTimes,

@@ -32,16 +32,39 @@ class BinParams:
     corner_radius_m: float
     color: tuple[float, float, float]
     roughness: float
+    template_blend: str | None = None  # an authored scene (generator.scene_template) replaces the procedural bin
+
+    def template(self):
+        from generator.scene_template import load_scene_template
+
+        return load_scene_template(self.template_blend) if self.template_blend else None
 
     def mesh(self):
+        if self.template_blend:
+            return self.template().bin_mesh()
         return shapes.bin_mesh(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
                                self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
 
+    def centre_xy(self) -> tuple[float, float]:
+        return self.template().centre_xy() if self.template_blend else (0.0, 0.0)
+
+    def rim_z(self) -> float:
+        return self.template().rim_z() if self.template_blend else self.height_m
+
+    def floor_z(self) -> float:
+        """Height of the inner floor's top."""
+        return self.template().floor_z() if self.template_blend else self.floor_thickness_m
+
     def inner_rim_half_extents(self) -> tuple[float, float]:
-        """Half extents (x, y) of the opening at the rim: what counts as inside the bin."""
+        """Half extents (x, y) of the opening at the rim, around centre_xy: what counts as inside the bin."""
+        if self.template_blend:
+            return self.template().half_extents()
         return self.outer_length_m / 2 - self.wall_thickness_m, self.outer_width_m / 2 - self.wall_thickness_m
 
     def inner_floor_half_extents(self) -> tuple[float, float]:
+        """Half extents (x, y) of the floor (around centre_xy) that objects are spawned over."""
+        if self.template_blend:
+            return self.template().half_extents()
         return shapes.bin_inner_floor_half_extents(self.outer_length_m, self.outer_width_m, self.height_m,
                                                    self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)
 
@@ -205,6 +228,16 @@ def _choose_classes(config: Config, rng: np.random.Generator, target: int | None
     return [repeated, repeated] + [names[i] for i in rng.choice(len(names), size=count - 2, p=p)]
 
 
+def sample_view(config: Config, bin_params: BinParams, rng: np.random.Generator, view_id: int) -> View:
+    """A viewpoint on the configured spherical cap, looking at the bin floor (with jitter)."""
+    cam = config.camera
+    look_at_point = np.array([*bin_params.centre_xy(), bin_params.floor_z() + 0.04])
+    look_at_point = look_at_point + rng.uniform(-cam.look_at_jitter_m, cam.look_at_jitter_m, 3)
+    position = spherical_cap_position(look_at_point, rng.uniform(*cam.elevation_deg), rng.uniform(*cam.azimuth_deg),
+                                      rng.uniform(*cam.distance_m))
+    return View(view_id, intrinsics_from_config(cam), look_at(position, look_at_point))
+
+
 def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
     rng = np.random.default_rng([config.dataset.seed, scene_id])
     bin_params = BinParams(**config.bin.model_dump())
@@ -228,8 +261,9 @@ def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
     offsets: list = [None] * count
     for wave in sorted(set(waves)):
         members = [i for i in range(count) if waves[i] == wave]
-        for i, off in zip(members, _spawn_offsets([radii[i] for i in members], half_x, half_y, spawn_gap, rng)):
-            offsets[i] = off
+        cx, cy = bin_params.centre_xy()
+        for i, (x, y, z) in zip(members, _spawn_offsets([radii[i] for i in members], half_x, half_y, spawn_gap, rng)):
+            offsets[i] = (round(x + cx, 9), round(y + cy, 9), z)
 
     objects = [
         ObjectInstance(
@@ -258,14 +292,10 @@ def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
     grey = float(rng.uniform(0.15, 0.45))
     table_color = tuple(round(grey * float(c), 6) for c in rng.uniform(0.9, 1.05, 3))
 
-    cam = config.camera
-    intrinsics = intrinsics_from_config(cam)
-    floor_target = np.array([0.0, 0.0, bin_params.floor_thickness_m + 0.04])
-    views = []
-    for view_id in range(config.dataset.views_per_scene):
-        look_at_point = floor_target + rng.uniform(-cam.look_at_jitter_m, cam.look_at_jitter_m, 3)
-        position = spherical_cap_position(look_at_point, rng.uniform(*cam.elevation_deg), rng.uniform(*cam.azimuth_deg),
-                                          rng.uniform(*cam.distance_m))
-        views.append(View(view_id, intrinsics, look_at(position, look_at_point)))
-
+    template = bin_params.template()
+    if template is not None and template.cameras:  # the authored camera rig replaces the sampled viewpoints
+        views = [View(view_id, intrinsics_from_config(config.camera), template.cameras[view_id % len(template.cameras)])
+                 for view_id in range(config.dataset.views_per_scene)]
+    else:
+        views = [sample_view(config, bin_params, rng, view_id) for view_id in range(config.dataset.views_per_scene)]
     return SceneRecipe(scene_id, config.dataset.seed, target, bin_params, table_color, objects, lighting, views)

@@ -11,6 +11,7 @@ centre of mass (what the rigid-body solver needs).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -273,7 +274,10 @@ def _mesh_path(template: ObjectTemplate) -> Path:
 
 def class_mesh(template: ObjectTemplate) -> tuple[trimesh.Trimesh, np.ndarray]:
     """(the class's mesh in its file frame, metres, repaired; its centre of mass)."""
-    mesh = meshes.load_object_mesh(_mesh_path(template), template.mesh.units, template.mesh.scale)
+    with warnings.catch_warnings():
+        if template.mesh.file.startswith("ycb:"):  # 20 shipped YCB scans need the same known repair: no news
+            warnings.simplefilter("ignore", meshes.MeshRepairWarning)
+        mesh = meshes.load_object_mesh(_mesh_path(template), template.mesh.units, template.mesh.scale)
     return mesh, np.asarray(mesh.center_mass, float)
 
 
@@ -381,7 +385,7 @@ def class_symmetries(template: ObjectTemplate) -> dict[str, Symmetry]:
             for name in shapes.keypoint_symmetries(template.shape, names)}
 
 
-def _rotation(axis: Vector3, angle_deg: float) -> np.ndarray:
+def rotation_about(axis: Vector3, angle_deg: float) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
@@ -401,7 +405,7 @@ def _class_symmetry_permutations(name: str) -> tuple:
         if sym.angle_deg is None:
             result.append((sym_name, "continuous"))
             continue
-        moved = points @ _rotation(sym.axis, sym.angle_deg).T
+        moved = points @ rotation_about(sym.axis, sym.angle_deg).T
         distance = np.linalg.norm(moved[:, None, :] - points[None, :, :], axis=2)
         perm = distance.argmin(axis=1)
         if distance.min(axis=1).max() > SYMMETRY_MATCH_TOL * size or len(set(perm.tolist())) != len(perm):
@@ -470,7 +474,7 @@ def build_superquadrics(template_name: str, dimensions: dict[str, float]) -> lis
 
     template = load_template(template_name)
     if template.shape is not None:
-        return [Superquadric(e1, e2, tuple(scale), _rotation((0, 0, 1), math.degrees(yaw)), np.asarray(centre))
+        return [Superquadric(e1, e2, tuple(scale), rotation_about((0, 0, 1), math.degrees(yaw)), np.asarray(centre))
                 for e1, e2, scale, centre, yaw in shapes.object_superquadric_parts(template.shape, dimensions)]
     s = dimensions.get("scale", 1.0)
     return [Superquadric(q.eps1, q.eps2, tuple(s * a for a in q.scale), q.R, s * q.t) for q in class_fit(template_name).parts]

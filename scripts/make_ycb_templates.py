@@ -144,7 +144,6 @@ def _axis_and_radius(v, hi_z):
 
 
 def _bowl(mesh):
-    v = np.asarray(mesh.vertices)
     lo, hi = mesh.bounds
     c = (lo[:2] + hi[:2]) / 2
     r = float((hi[:2] - lo[:2]).mean() / 2)

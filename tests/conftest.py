@@ -39,6 +39,29 @@ def dataset(tmp_path_factory, tiny_config_file) -> Path:
     return out
 
 
+# The same tiny setup with YCB meshes, concave ones (convex decompositions) among them.
+YCB_CONFIG = {**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1},
+              "objects": {"count": [6, 8], "classes": {name: 1 for name in (
+                  "025_mug", "024_bowl", "019_pitcher_base", "035_power_drill", "037_scissors", "003_cracker_box",
+                  "011_banana", "005_tomato_soup_can")}}}
+
+
+@pytest.fixture(scope="session")
+def ycb_dataset(tmp_path_factory) -> Path:
+    from generator import pipeline
+    from generator.config import validate
+
+    out = tmp_path_factory.mktemp("ds_ycb") / "dataset"
+    pipeline.generate(validate(YCB_CONFIG, "ycb test config"), out)
+    return out
+
+
+@pytest.fixture(params=["dataset", "ycb_dataset"])
+def any_dataset(request) -> Path:
+    """Each label test runs on the procedural and on the YCB dataset."""
+    return request.getfixturevalue(request.param)
+
+
 @pytest.fixture(scope="session")
 def dataset_via_cli(tmp_path_factory, tiny_config_file) -> Path:
     """The same config generated again, in a separate process, through the CLI."""

@@ -191,7 +191,7 @@ def test_bop_export_matches_the_coco_labels(dataset, gt, tmp_path):
         depth = read_depth_exr(dataset / image["depth_file"])
         assert np.abs(depth_png * camera["depth_scale"] / 1000.0 - depth).max() < 1e-4
         for gt_id, (entry, info, ann) in enumerate(zip(gts, infos, anns)):
-            assert entry["obj_id"] == image["scene_id"] * 1000 + ann["instance_id"]
+            assert entry["obj_id"] == 1_000_000 + image["scene_id"] * 1000 + ann["instance_id"]
             assert np.allclose(np.array(entry["cam_R_m2c"]).reshape(3, 3), ann["pose"]["R"])
             assert np.allclose(np.array(entry["cam_t_m2c"]) / 1000.0, ann["pose"]["t"])
             stem = f"{image['view_id']:06d}_{gt_id:06d}.png"

@@ -40,7 +40,7 @@ def test_every_ycb_class_loads_closed_with_keypoints_in_its_box(template):
     samples = mesh.sample(300, seed=0)
     for name, sym in templates.class_symmetries(template).items():
         angle = sym.angle_deg if sym.angle_deg is not None else 37.0
-        moved = samples @ templates._rotation(sym.axis, angle).T
+        moved = samples @ templates.rotation_about(sym.axis, angle).T
         assert np.median(np.abs(trimesh.proximity.signed_distance(mesh, moved))) < 0.004, name
 
 
@@ -161,3 +161,20 @@ def test_a_user_class_may_not_shadow_a_shipped_template(tmp_path):
     _write_box(tmp_path / "mug.stl")
     with pytest.raises(ConfigError, match="taken by a shipped template"):
         templates.register_mesh_classes([str(tmp_path / "mug.stl")])
+
+
+def test_a_ycb_mug_dropped_into_the_bin_rests_on_its_floor():
+    """Real Bullet through bpy: the concave mug (coacd compound) neither falls through nor hovers."""
+    from generator.blender import backend
+    from generator.recipe import sample_scene_recipe
+
+    config = validate({"objects": {"count": [1, 1], "classes": {"025_mug": 1}}}, "mug test")
+    for scene_id in range(3):  # three random drop orientations
+        recipe = sample_scene_recipe(config, scene_id)
+        _, result, _ = backend.build_and_drop(recipe, config)
+        assert not result.removed and all(w["settled"] for w in result.waves)
+        mesh = templates.build_mesh("025_mug", recipe.objects[0].dimensions)
+        mesh.apply_transform(result.poses[1])
+        floor_top = recipe.bin.floor_thickness_m
+        lowest = float(mesh.vertices[:, 2].min())
+        assert abs(lowest - floor_top) < 0.002, (scene_id, lowest - floor_top)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial.transform import Rotation
 
-from generator.labels.superquadrics import Superquadric, canonical
+from generator.labels.superquadrics import Superquadric, canonical, fit_quality
 
 
 def random_superquadric(rng) -> Superquadric:
@@ -101,4 +102,98 @@ def test_every_template_reports_its_fit_quality():
     for template in all_templates():
         schema = superquadric_schema(template.name)
         assert schema["superquadrics"] and set(schema["superquadric_fit"]) == {"chamfer_l1_m", "hausdorff95_m"}
-        assert schema["superquadric_fit"]["chamfer_l1_m"] < 0.01  # within 1 cm on average, even the bowl
+        # within 1 cm on average for the procedural shapes (even the bowl); the fitted YCB bowl is
+        # the worst mesh class at about 1.1 cm
+        assert schema["superquadric_fit"]["chamfer_l1_m"] < (0.01 if template.shape else 0.012), template.name
+
+
+# --- robust fitting (EMS) ------------------------------------------------------------------------
+
+def noisy_samples(true: Superquadric, seed: int, count: int = 4000, noise_m: float = 0.001, outlier_share: float = 0.2):
+    """Surface samples with Gaussian noise plus uniform outliers over their bounding box."""
+    rng = np.random.default_rng(seed)
+    points = true.sample_surface(count, seed=seed) + rng.normal(0.0, noise_m, (count, 3))
+    outliers = rng.uniform(points.min(axis=0), points.max(axis=0), (int(count * outlier_share / (1 - outlier_share)), 3))
+    return np.vstack([points, outliers])
+
+
+def surface_distance(fitted: Superquadric, true: Superquadric) -> np.ndarray:
+    """Distance from the fitted surface to the true one (closest points on a fine true mesh)."""
+    _, distance, _ = trimesh.proximity.closest_point(true.mesh(rings=96, segments=192), fitted.sample_surface(2000, seed=1))
+    return distance
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_ems_recovers_random_superquadrics_from_noisy_points_with_outliers(seed):
+    from generator.labels.superquadric_fit import fit_superquadric
+
+    rng = np.random.default_rng(100 + seed)
+    true = Superquadric(float(rng.uniform(0.1, 2.0)), float(rng.uniform(0.1, 2.0)), tuple(rng.uniform(0.02, 0.08, 3)),
+                        Rotation.random(random_state=seed).as_matrix(), rng.uniform(-0.1, 0.1, 3))
+    fit = fit_superquadric(noisy_samples(true, seed))
+    assert np.median(surface_distance(fit.sq, true)) < 0.001
+    assert 0.7 < fit.inlier_share < 0.9  # it found the 20% outliers
+
+
+def test_fitted_labels_of_one_shape_in_two_similar_parametrisations_are_equal():
+    """The same surface, written once as itself and once through the axis-mismatch and duality
+    rules, gives the same canonical label after fitting."""
+    from generator.labels.superquadric_fit import fit_superquadric
+
+    R = Rotation.from_euler("xyz", (20, -35, 50), degrees=True).as_matrix()
+    t = np.array([0.02, -0.01, 0.05])
+    cases = [
+        Superquadric(0.6, 0.6, (0.03, 0.05, 0.07), R, t),  # eps1 == eps2: axes interchangeable
+        Superquadric(0.5, 1.6, (0.04, 0.04, 0.06), R, t),  # a_x == a_y and eps2 > 1: a dual exists
+    ]
+    for true in cases:
+        twin = _similar_twin(true)
+        assert np.median(np.abs(true.radial_distance(twin.sample_surface(2000, seed=2)))) < 5e-4
+        labels = [canonical(fit_superquadric(noisy_samples(shape, seed=k, outlier_share=0.1)).sq)
+                  for k, shape in enumerate((true, twin))]
+        a, b = labels
+        assert abs(a.eps1 - b.eps1) < 0.08 and abs(a.eps2 - b.eps2) < 0.08
+        assert np.allclose(a.scale, b.scale, atol=0.0015) and np.allclose(a.t, b.t, atol=0.0015)
+        assert np.degrees(Rotation.from_matrix(np.asarray(a.R).T @ np.asarray(b.R)).magnitude()) < 4.0
+
+
+def _similar_twin(sq: Superquadric) -> Superquadric:
+    """The same surface in another parametrisation: a cyclic relabelling of the axes when
+    eps1 == eps2, otherwise the dual (eps2' = 2 - eps2, turned by 45 degrees about z)."""
+    a, R = np.asarray(sq.scale), np.asarray(sq.R)
+    if abs(sq.eps1 - sq.eps2) < 1e-9:
+        return Superquadric(sq.eps1, sq.eps2, tuple(a[[1, 2, 0]]), R[:, [1, 2, 0]], sq.t)
+    from generator.labels.superquadrics import duality_scale_factor
+
+    scale = a[0] / duality_scale_factor(2 - sq.eps2)  # canonical() applies s(eps2) when it dualises back
+    turn = Rotation.from_euler("z", 45, degrees=True).as_matrix()
+    return Superquadric(sq.eps1, 2 - sq.eps2, (scale, scale, a[2]), R @ turn, sq.t)
+
+
+EXACT = ["box", "can", "fruit", "tin", "ball", "carton", "bracket"]  # declared parts are the shape itself
+PROCEDURAL = EXACT + ["bottle", "mug", "bowl", "pipe", "ring"]  # ... or approximate it
+
+
+@pytest.mark.parametrize("name", PROCEDURAL)
+def test_exact_template_parts_and_an_independent_fit_agree(name):
+    """Fitting the template's mesh (split by its own convex collision pieces) lands on the
+    declared parts: exact parts match in exponents and size; approximate ones match as surfaces."""
+    from generator.labels.superquadric_fit import FitSettings, fit_mesh
+    from generator.templates import build_mesh, build_superquadrics, instance_geometry, load_template, nominal_dimensions
+
+    dims = nominal_dimensions(load_template(name))
+    mesh = build_mesh(name, dims)
+    declared = [canonical(p) for p in build_superquadrics(name, dims)]
+    fit = fit_mesh(mesh, instance_geometry(name, dims).collision_parts, FitSettings(max_parts=len(declared)))
+    if name in EXACT:
+        assert len(fit.parts) == len(declared)
+        for got, want in zip(sorted(fit.parts, key=lambda p: -p.volume()), sorted(declared, key=lambda p: -p.volume())):
+            assert np.allclose(sorted(got.scale), sorted(want.scale), atol=0.0025), (got.scale, want.scale)
+            assert np.allclose(got.t, want.t, atol=0.002)
+            if max(want.eps1, want.eps2) <= 0.1:  # boxes: both exponents near the square limit
+                assert max(got.eps1, got.eps2) < 0.3
+            else:
+                assert abs(got.eps1 - want.eps1) < 0.2 and abs(got.eps2 - want.eps2) < 0.2
+    # as surfaces: the fit is at least about as close to the mesh as the declared parts
+    declared_quality = fit_quality(mesh, declared)
+    assert fit.quality["chamfer_l1_m"] < declared_quality["chamfer_l1_m"] + 0.003, (fit.quality, declared_quality)

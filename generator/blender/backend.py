@@ -6,6 +6,7 @@ Returns plain records (``generator.records``); nothing after this touches ``bpy`
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Iterator
 
 import bpy
@@ -16,7 +17,8 @@ from generator.config import Config
 from generator.recipe import SceneRecipe
 from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError
 
-FLOOR_TOLERANCE_M = 0.01  # a centre of mass this far below the floor top has fallen through
+FLOOR_TOLERANCE_M = 0.01
+ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an authored scene  # a centre of mass this far below the floor top has fallen through
 
 
 def _world_vertices(obj) -> np.ndarray:
@@ -31,9 +33,10 @@ def _world_vertices(obj) -> np.ndarray:
 def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
     rim_x, rim_y = b.inner_rim_half_extents()
-    if abs(position[0]) > rim_x or abs(position[1]) > rim_y:  # centre of mass outside the inner rim
+    cx, cy = b.centre_xy()
+    if abs(position[0] - cx) > rim_x or abs(position[1] - cy) > rim_y:  # centre of mass outside the inner rim
         return "outside the bin"
-    if position[2] < b.floor_thickness_m - FLOOR_TOLERANCE_M:
+    if position[2] < b.floor_z() - FLOOR_TOLERANCE_M:
         return "below the bin floor"
     return None
 
@@ -42,21 +45,60 @@ def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, Physics
     """Reset Blender, build the scene and run the drop; returns (scene, physics result, build seconds)."""
     start = time.perf_counter()
     with compat.silenced_output():  # Cycles' one-off device probing chatter
-        compat.reset_to_empty_scene()
+        if recipe.bin.template_blend:
+            compat.open_blend(recipe.bin.template_blend)
+        else:
+            compat.reset_to_empty_scene()
     scene = bpy.context.scene
-    bin_obj = scene_build.build_bin(recipe)
-    table_obj = scene_build.build_table(recipe)
-    scene_build.build_lighting(recipe.lighting)
-    objects = {inst.instance_id: scene_build.build_object(inst) for inst in recipe.objects}
+    built = build_scene(recipe)
     build_seconds = time.perf_counter() - start
+    return scene, drop(scene, built, recipe, config), build_seconds
 
+
+@dataclass
+class BuiltScene:
+    bin: object
+    table: object | None
+    objects: dict  # instance_id -> Blender object, at the origin until dropped
+
+
+def tagged(scene, role: str) -> list:
+    """Objects of an authored scene tagged with ``role`` in the add-on (custom property binsynth_role)."""
+    return [o for o in scene.objects if o.get(ROLE_PROPERTY) == role]
+
+
+def build_scene(recipe: SceneRecipe) -> BuiltScene:
+    """Bin, table, lights and the (not yet placed) objects, added to the current scene. With a scene
+    template the current scene is the template: its tagged bin and table (and lights) are used."""
+    template = recipe.bin.template()
+    if template is None:
+        bin_obj, table_obj = scene_build.build_bin(recipe), scene_build.build_table(recipe)
+    else:
+        scene = bpy.context.scene
+        bins, tables = tagged(scene, "bin"), tagged(scene, "table")
+        if len(bins) != 1:
+            raise SceneError(f"{template.blend}: {len(bins)} objects are tagged as bin; tag exactly one")
+        bin_obj, table_obj = bins[0], (tables[0] if tables else None)
+        for marker in tagged(scene, "spawn_volume"):  # a volume to spawn in, not a thing to see
+            marker.hide_render = True
+    if template is None or not template.has_lights:
+        scene_build.build_lighting(recipe.lighting)
+    return BuiltScene(bin_obj, table_obj, {inst.instance_id: scene_build.build_object(inst) for inst in recipe.objects})
+
+
+def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config) -> PhysicsResult:
+    """Drop the objects wave by wave; objects that end outside the bin are deleted and reported."""
+    objects = built.objects
     start = time.perf_counter()
-    passive = {bin_obj: "MESH", table_obj: "BOX"}
+    # Bullet's BOX is centred on the origin: right for the procedural table, not for an authored one.
+    passive = {built.bin: "MESH"}
+    if built.table is not None:
+        passive[built.table] = "MESH" if recipe.bin.template_blend else "BOX"
     bodies = {objects[i.instance_id].name: physics.BodyParams(i.mass_kg(), i.friction()) for i in recipe.objects}
     dropped: list = []
     waves = []
     for wave in sorted({i.wave for i in recipe.objects}):
-        base = recipe.bin.height_m
+        base = recipe.bin.rim_z()
         if dropped:
             base = max(base, max(float(_world_vertices(o)[:, 2].max()) for o in dropped))
         members = [i for i in recipe.objects if i.wave == wave]
@@ -82,14 +124,16 @@ def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, Physics
             poses[inst.instance_id] = pose
     if not poses:
         raise SceneError(f"scene {recipe.scene_id}: every object ended outside the bin")
-    return scene, PhysicsResult(poses, removed, waves, time.perf_counter() - start), build_seconds
+    return PhysicsResult(poses, removed, waves, time.perf_counter() - start)
 
 
 def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -> Iterator[RenderedView]:
     """Render the recipe's views one by one (persistent data keeps the scene between them)."""
     with compat.silenced_output():
         render.configure_cycles(scene, config.render, seed=recipe.scene_id)
-    camera = scene.camera or render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
+    # A camera of binsynth's own, so the intrinsics are the config's whatever the open scene holds.
+    camera = scene.objects.get(render.RENDER_CAMERA) or render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
+    scene.camera = camera
     for view in recipe.views:
         yield render.render_view(scene, camera, view, scratch_dir)
 

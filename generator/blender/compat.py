@@ -11,10 +11,6 @@ import bpy
 BLENDER_VERSION: tuple[int, int, int] = tuple(bpy.app.version)
 BLENDER_VERSION_STRING: str = bpy.app.version_string
 
-# Part names of the passes in a multilayer EXR written by Cycles.
-EXR_COMBINED = "ViewLayer.Combined"
-EXR_DEPTH = "ViewLayer.Depth"
-EXR_OBJECT_INDEX = "ViewLayer.Object Index" if BLENDER_VERSION >= (4, 2, 0) else "ViewLayer.IndexOB"
 
 
 def set_multilayer_exr_output(image_settings) -> None:
@@ -27,6 +23,26 @@ def set_multilayer_exr_output(image_settings) -> None:
     image_settings.exr_codec = "NONE"  # a scratch file read back at once: skip compression
 
 
+def read_exr_passes(path: str):
+    """(combined RGBA, depth, object index) pixel arrays of a multilayer EXR written by Cycles.
+
+    Blender 5.0 writes one EXR part per pass ("ViewLayer.Depth", "ViewLayer.Object Index");
+    4.5 writes a single part whose channels carry the pass names ("ViewLayer.Depth.Z",
+    "ViewLayer.IndexOB.X").
+    """
+    import OpenEXR
+
+    with OpenEXR.File(path, separate_channels=False) as exr:
+        if BLENDER_VERSION >= (5, 0, 0):
+            parts = {part.name(): part.channels for part in exr.parts}
+            def first(name):
+                return next(iter(parts[name].values())).pixels
+            return first("ViewLayer.Combined"), first("ViewLayer.Depth"), first("ViewLayer.Object Index")
+        channels = exr.parts[0].channels
+        return (channels["ViewLayer.Combined"].pixels, channels["ViewLayer.Depth.Z"].pixels,
+                channels["ViewLayer.IndexOB.X"].pixels)
+
+
 def ensure_node_tree(idblock) -> None:
     """Materials and worlds always have node trees from 5.0 on (``use_nodes`` is deprecated)."""
     if BLENDER_VERSION < (5, 0, 0):
@@ -35,6 +51,11 @@ def ensure_node_tree(idblock) -> None:
 
 def reset_to_empty_scene() -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def open_blend(path: str) -> None:
+    """Open an authored scene template in place of the empty factory scene."""
+    bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
 
 
 def studio_world_hdri_path(name: str) -> str:

@@ -7,7 +7,6 @@ import time
 
 import bpy
 import numpy as np
-import OpenEXR
 from mathutils import Matrix
 
 from generator.blender import compat
@@ -57,7 +56,10 @@ def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
     compat.set_multilayer_exr_output(scene.render.image_settings)
 
 
-def create_camera(scene, intr: Intrinsics, cam_cfg: CameraConfig):
+RENDER_CAMERA = "binsynth_render_camera"
+
+
+def create_camera(scene, intr: Intrinsics, cam_cfg: CameraConfig, name: str = RENDER_CAMERA):
     params = blender_camera_params(intr)
     data = bpy.data.cameras.new("camera")
     data.sensor_fit = "HORIZONTAL"
@@ -67,7 +69,7 @@ def create_camera(scene, intr: Intrinsics, cam_cfg: CameraConfig):
     data.shift_y = params.shift_y
     data.clip_start = cam_cfg.clip_start_m
     data.clip_end = cam_cfg.clip_end_m
-    obj = bpy.data.objects.new("camera", data)
+    obj = bpy.data.objects.new(name, data)
     scene.collection.objects.link(obj)
     scene.camera = obj
     scene.render.resolution_x = intr.width
@@ -90,11 +92,7 @@ def linear_to_srgb8(linear: np.ndarray) -> np.ndarray:
 
 
 def read_passes(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    with OpenEXR.File(path, separate_channels=False) as exr:
-        parts = {part.name(): part.channels for part in exr.parts}
-        combined = next(iter(parts[compat.EXR_COMBINED].values())).pixels
-        depth = next(iter(parts[compat.EXR_DEPTH].values())).pixels
-        index = next(iter(parts[compat.EXR_OBJECT_INDEX].values())).pixels
+    combined, depth, index = compat.read_exr_passes(path)
     depth = np.where(depth >= BACKGROUND_DEPTH, 0.0, depth).astype(np.float32)
     return combined[..., :3].astype(np.float32), depth, np.rint(index).astype(np.uint16)
 

@@ -22,11 +22,13 @@ class GravityLayout:
     edges: list[layout.OcclusionEdge]  # indices into instance_ids
 
 
-def gravity_layout(meshes: dict[int, object], half_x: float, half_y: float, cfg: LabelsConfig) -> GravityLayout:
-    """Top-down layout of world-frame meshes keyed by instance_id over [-half_x, half_x] x [-half_y, half_y]."""
+def gravity_layout(meshes: dict[int, object], half_x: float, half_y: float, cfg: LabelsConfig,
+                   centre: tuple[float, float] = (0.0, 0.0)) -> GravityLayout:
+    """Top-down layout of world-frame meshes keyed by instance_id over the rectangle of the given
+    half extents around ``centre`` (x, y)."""
     width, height = int(np.ceil(2 * half_x / GRAVITY_PIXEL_M)), int(np.ceil(2 * half_y / GRAVITY_PIXEL_M))
     f = 1.0 / GRAVITY_PIXEL_M
-    K = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+    K = np.array([[f, 0.0, width / 2 - f * centre[0]], [0.0, f, height / 2 + f * centre[1]], [0.0, 0.0, 1.0]])
     # Camera frame looking down: x = world x, y = -world y (image rows grow towards -y), depth = -z.
     flip = np.diag([1.0, -1.0, -1.0])
     ids = sorted(meshes)

@@ -16,7 +16,7 @@ and the smallest are merged until at most ``max_parts`` remain; each part is fit
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -26,20 +26,24 @@ from scipy.spatial.transform import Rotation
 
 from generator.labels.superquadrics import EPS_RANGE, Superquadric, canonical, duality_scale_factor, fit_quality
 
-FIT_VERSION = 1  # part of the cache key: bump when the fitting changes its results
+FIT_VERSION = 2  # part of the cache key: bump when the fitting changes its results
 
 
 @dataclass(frozen=True)
 class FitSettings:
     max_parts: int = 6
     min_volume_share: float = 0.03
-    merge_gain: float = 0.02  # merge two parts when their joint hull adds less than this share of volume
+    merge_gain: float = 0.08  # merge two parts when their joint hull adds less than this share of volume
+    merge_gains: tuple[float, ...] = (0.08, 0.02)  # fit_mesh tries each
+    more_parts_gain: float = 0.1
     cut_face_depth_m: float = 0.0015  # hull samples this deep inside the mesh lie on a cut between parts
     points: int = 6000  # sampled on the mesh surface for the whole object
     max_points_per_part: int = 5000
     em_iterations: int = 8
     coarse_points: int = 500
     refine_iterations: int = 4
+    refine_candidates: int = 2
+    switch_from: int = 2
     switch_rounds: int = 2
 
 
@@ -72,15 +76,48 @@ def _params_to_sq(x: np.ndarray, R0: np.ndarray) -> Superquadric:
     return Superquadric(float(x[0]), float(x[1]), (float(x[2]), float(x[3]), float(x[4])), R, x[8:11].copy())
 
 
-def _radial(x: np.ndarray, R0: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Radial distance (the EMS residual), guarded against overflow far from the surface."""
+def _radial(x: np.ndarray, R0: np.ndarray, points: np.ndarray, jacobian: bool = False):
+    """Radial distance (the EMS residual) of each point; with ``jacobian`` also d(distance)/dx.
+
+    x = (eps1, eps2, a_x, a_y, a_z, rotation vector (3), centre (3)); the frame is R0 @ rot(x).
+    The Jacobian is analytic (a finite-difference one costs 12 evaluations); for the rotation it
+    is the derivative at a small rotation vector, which is what the EM loop keeps it (it re-bases
+    R0 after every fit).
+    """
     e1, e2 = x[0], x[1]
-    local = (points - x[8:11]) @ (R0 @ _rodrigues(x[5:8]))
-    p = np.maximum(np.abs(local) / x[2:5], 1e-9)
-    with np.errstate(over="ignore"):
-        xy = (p[:, 0] ** (2 / e2) + p[:, 1] ** (2 / e2)) ** (e2 / e1)
-        f = np.minimum(xy + p[:, 2] ** (2 / e1), 1e12)
-    return np.sqrt(np.einsum("ij,ij->i", local, local)) * (1.0 - f ** (-e1 / 2))
+    frame = R0 @ _rodrigues(x[5:8])
+    local = (points - x[8:11]) @ frame
+    scaled = np.maximum(np.abs(local) / x[2:5], 1e-9)
+    log_s = np.log(scaled)
+    px, py = np.exp((2 / e2) * log_s[:, 0]), np.exp((2 / e2) * log_s[:, 1])  # |q/a|^(2/eps)
+    pz = np.exp((2 / e1) * log_s[:, 2])
+    A = px + py
+    log_A = np.log(A)
+    xy = np.exp((e2 / e1) * log_A)
+    F = np.minimum(xy + pz, 1e12)
+    log_F = np.log(F)
+    shrink = np.exp(-(e1 / 2) * log_F)  # F^(-eps1/2)
+    r = np.sqrt(np.einsum("ij,ij->i", local, local))
+    d = r * (1.0 - shrink)
+    if not jacobian:
+        return d
+    dd_dF = r * (e1 / 2) * shrink / F
+    xy_over_A = xy / A
+    dF_de1 = -(e2 / e1 ** 2) * xy * log_A - (2 / e1 ** 2) * pz * log_s[:, 2]
+    dA_de2 = -(2 / e2 ** 2) * (px * log_s[:, 0] + py * log_s[:, 1])
+    dF_de2 = xy * (log_A / e1 + (e2 / e1) * dA_de2 / A)
+    dF_da = np.column_stack([-(2 / e1) * xy_over_A * px / x[2], -(2 / e1) * xy_over_A * py / x[3], -(2 / e1) * pz / x[4]])
+    safe = np.where(np.abs(local) < 1e-12, 1e-12, local)
+    dF_dq = np.column_stack([(2 / e1) * xy_over_A * px / safe[:, 0], (2 / e1) * xy_over_A * py / safe[:, 1],
+                             (2 / e1) * pz / safe[:, 2]])
+    dd_dq = local / np.maximum(r, 1e-12)[:, None] * (1.0 - shrink)[:, None] + dd_dF[:, None] * dF_dq
+    J = np.empty((len(points), 11))
+    J[:, 0] = r * 0.5 * shrink * log_F + dd_dF * dF_de1
+    J[:, 1] = dd_dF * dF_de2
+    J[:, 2:5] = dd_dF[:, None] * dF_da
+    J[:, 5:8] = np.cross(dd_dq, local)  # q(v) ~ q + q x v for a small rotation v of the frame
+    J[:, 8:11] = -dd_dq @ frame.T
+    return d, J
 
 
 def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -115,8 +152,11 @@ def _ems(points: np.ndarray, start: Superquadric, outlier_density: float, iterat
         z = inlier / (inlier + w_out * outlier_density + 1e-300)
         weights = np.sqrt(z)
         result = least_squares(lambda v: weights * _radial(v, R0, points), x, bounds=(lo, hi), method="trf",
-                               x_scale="jac", max_nfev=40, ftol=1e-8, xtol=1e-8)
-        x = result.x
+                               jac=lambda v: weights[:, None] * _radial(v, R0, points, jacobian=True)[1],
+                               x_scale="jac", max_nfev=40, ftol=1e-6, xtol=1e-6)
+        x = result.x.copy()
+        R0 = R0 @ _rodrigues(x[5:8])  # re-base, so the rotation's Jacobian stays exact
+        x[5:8] = 0.0
         d = _radial(x, R0, points)
         sigma2 = max(float(np.sum(z * d ** 2) / (3 * max(z.sum(), 1e-9))), (1e-5 * size) ** 2)
         w_out = float(np.clip(1 - z.mean(), 0.01, 0.9))
@@ -126,11 +166,7 @@ def _ems(points: np.ndarray, start: Superquadric, outlier_density: float, iterat
             log_likelihood = new_ll
             break
         log_likelihood = new_ll
-    # rotations are re-based into R0 so candidates start from a clean frame
-    R = R0 @ _rodrigues(x[5:8])
-    x = x.copy()
-    x[5:8] = 0.0
-    return x, R, log_likelihood
+    return x, R0, log_likelihood
 
 
 def _pca_starts(points: np.ndarray) -> list[Superquadric]:
@@ -143,9 +179,12 @@ def _pca_starts(points: np.ndarray) -> list[Superquadric]:
         R = vectors[:, order]
         if np.linalg.det(R) < 0:
             R[:, 0] *= -1
-        local = (points - centre) @ R
-        scale = tuple(float(max(np.percentile(np.abs(local[:, k]), 95), 1e-4)) for k in range(3))
-        starts.append(Superquadric(1.0, 1.0, scale, R, centre))
+        # two similar extents leave the principal axes anywhere in their plane: also try 45 degrees off
+        for turn in (0.0, math.pi / 4):
+            frame = R @ _rodrigues(np.array([0.0, 0.0, turn]))
+            local = (points - centre) @ frame
+            scale = tuple(float(max(np.percentile(np.abs(local[:, k]), 95), 1e-4)) for k in range(3))
+            starts.append(Superquadric(1.0, 1.0, scale, frame, centre))
     return starts
 
 
@@ -177,17 +216,22 @@ def fit_superquadric(points: np.ndarray, settings: FitSettings = FitSettings()) 
         x, R, ll = _ems(on, start, outlier_density, iterations)
         return _params_to_sq(x, R), ll
 
-    best_sq, best_ll = max((run(s) for s in _pca_starts(points)), key=lambda r: r[1])
+    results = [run(s) for s in _pca_starts(points)]
+    # switch from the leading minima, not only the best: a subsample can rank close minima wrongly
+    frontier = sorted(results, key=lambda r: -r[1])[:settings.switch_from]
     for _ in range(settings.switch_rounds):
-        improved = False
-        for candidate in _switch_candidates(best_sq):
-            sq, ll = run(candidate)
-            if ll > best_ll + 1e-6 * abs(best_ll):
-                best_sq, best_ll, improved = sq, ll, True
-        if not improved:
+        best_ll = max(ll for _, ll in results)
+        switched = [run(candidate) for sq, _ in frontier for candidate in _switch_candidates(sq)]
+        results += switched
+        frontier = [r for r in sorted(switched, key=lambda r: -r[1])[:settings.switch_from]
+                    if r[1] > best_ll + 1e-6 * abs(best_ll)]
+        if not frontier:
             break
-    if coarse is not points:
-        best_sq, best_ll = run(best_sq, points, settings.refine_iterations)
+    if coarse is points:
+        best_sq, best_ll = max(results, key=lambda r: r[1])
+    else:  # a subsample can rank two close minima wrongly: refine the leaders on every point
+        leaders = sorted(results, key=lambda r: -r[1])[:settings.refine_candidates]
+        best_sq, best_ll = max((run(sq, points, settings.refine_iterations) for sq, _ in leaders), key=lambda r: r[1])
     d = best_sq.radial_distance(points)
     sigma = float(np.sqrt(np.median(d ** 2)))
     return PartFit(best_sq, float(np.mean(np.abs(d) < 3 * max(sigma, 1e-4))), sigma, best_ll)
@@ -244,8 +288,7 @@ def split_into_parts(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: F
     return result
 
 
-def fit_mesh(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: FitSettings = FitSettings()) -> MeshFit:
-    """Canonical superquadric parts (sorted by volume, largest first) of a mesh and their fit quality."""
+def _fit_split(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: FitSettings) -> MeshFit:
     rng = np.random.default_rng(0)
     fitted = []
     for part_points in split_into_parts(mesh, parts, settings):
@@ -254,6 +297,22 @@ def fit_mesh(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: FitSettin
         fitted.append(canonical(fit_superquadric(part_points, settings).sq))
     fitted.sort(key=lambda sq: -sq.volume())
     return MeshFit(fitted, fit_quality(mesh, fitted))
+
+
+def fit_mesh(mesh: trimesh.Trimesh, parts: list[np.ndarray], settings: FitSettings = FitSettings()) -> MeshFit:
+    """Canonical superquadric parts (sorted by volume, largest first) of a mesh and their fit quality.
+
+    Whether a part adds enough to be kept is decided by the result: the object is fitted as one
+    part and with the parts merged at each of ``merge_gains``; more parts win only when they cut
+    the Chamfer distance by ``more_parts_gain``.
+    """
+    best = _fit_split(mesh, [], settings)
+    for gain in settings.merge_gains:
+        candidate = _fit_split(mesh, parts, replace(settings, merge_gain=gain))
+        if len(candidate.parts) > len(best.parts) and \
+                candidate.quality["chamfer_l1_m"] < (1 - settings.more_parts_gain) * best.quality["chamfer_l1_m"]:
+            best = candidate
+    return best
 
 
 def _record(fit: MeshFit) -> dict:

@@ -1,7 +1,9 @@
 """BOP export of a finished dataset (https://bop.felk.cvut.cz format, 'train_pbr'-like split).
 
-Procedural instances each have their own dimensions, so every instance is its own BOP model:
-``obj_id = scene_id * 1000 + instance_id``; ``models_info.json`` also names its binsynth category.
+A class whose every instance has the same shape (a mesh class at fixed scale, such as the YCB
+set) is one BOP model with ``obj_id = category_id``. Procedural (or rescaled) instances each have
+their own dimensions, so each is its own model: ``obj_id = 1_000_000 + scene_id * 1000 + instance_id``.
+``models_info.json`` also names the binsynth category of every model.
 Units follow BOP: millimetres for translations and models, depth PNGs in units of ``depth_scale`` mm.
 """
 
@@ -14,17 +16,22 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from generator.labels.raster import rasterize_depth
-from generator.templates import build_mesh, load_template
+from generator.templates import build_mesh, class_symmetries, load_template, rotation_about
 from generator.writers import atomic, layout
 from generator.writers.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
 
 DEPTH_SCALE_MM = 0.1  # uint16 depth in 0.1 mm: up to 6.5 m
 SPLIT = "train_pbr"
-HALF_TURNS = {"rot_x_180": (1, -1, -1), "rot_y_180": (-1, 1, -1), "rot_z_180": (-1, -1, 1)}
 
 
-def bop_object_id(scene_id: int, instance_id: int) -> int:
-    return scene_id * 1000 + instance_id
+PER_INSTANCE_BASE = 1_000_000
+
+
+def bop_object_id(template_name: str, category_id: int, scene_id: int, instance_id: int) -> int:
+    template = load_template(template_name)
+    if template.mesh is not None and template.scale_range()[0] == template.scale_range()[1]:
+        return category_id
+    return PER_INSTANCE_BASE + scene_id * 1000 + instance_id
 
 
 def _png(path: Path, image: np.ndarray) -> None:
@@ -37,15 +44,18 @@ def _ply_mm(mesh) -> bytes:
     return scaled.export(file_type="ply", encoding="binary")
 
 
-def _symmetries(names_and_symmetries: dict) -> dict:
-    result = {}
-    discrete = [np.diag([*HALF_TURNS[name], 1.0]).reshape(-1).tolist() for name in names_and_symmetries
-                if name in HALF_TURNS]
-    if discrete:
-        result["symmetries_discrete"] = discrete
-    if names_and_symmetries.get("rot_z") == "continuous":
-        result["symmetries_continuous"] = [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]
-    return result
+def _symmetries(template) -> dict:
+    """BOP symmetry fields: 4x4 row-major transforms (mm) and continuous axes, about the origin."""
+    result = {"symmetries_discrete": [], "symmetries_continuous": []}
+    for sym in class_symmetries(template).values():
+        axis = (np.asarray(sym.axis, float) / np.linalg.norm(sym.axis)).tolist()
+        if sym.angle_deg is None:
+            result["symmetries_continuous"].append({"axis": axis, "offset": [0, 0, 0]})
+        else:
+            T = np.eye(4)
+            T[:3, :3] = rotation_about(axis, sym.angle_deg)
+            result["symmetries_discrete"].append(np.round(T, 12).reshape(-1).tolist())
+    return {key: value for key, value in result.items() if value}
 
 
 def _bbox(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
@@ -57,7 +67,7 @@ def _bbox(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
 
 def export_bop(root: Path, out: Path) -> dict:
     """Write the BOP layout of the dataset at ``root`` into ``out``; returns counts."""
-    from generator import shapes
+    layout.load_dataset_config(root)
 
     coco = json.loads((root / layout.ANNOTATIONS).read_text(encoding="utf-8"))
     categories = {c["id"]: c for c in coco["categories"]}
@@ -71,22 +81,23 @@ def export_bop(root: Path, out: Path) -> dict:
         record = layout.read_scene_record(root, scene_id)
         recipe_objects = {o["instance_id"]: o for o in record["recipe"]["objects"]}
         poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
-        meshes = {}
+        meshes, obj_ids = {}, {}
         for instance_id in poses:
             obj = recipe_objects[instance_id]
             mesh = build_mesh(obj["template"], obj["dimensions"])
             meshes[instance_id] = mesh
-            obj_id = bop_object_id(scene_id, instance_id)
+            obj_id = obj_ids[instance_id] = bop_object_id(obj["template"], obj["category_id"], scene_id, instance_id)
+            if str(obj_id) in models_info:
+                continue
             atomic.write_bytes(out / "models" / f"obj_{obj_id:06d}.ply", _ply_mm(mesh))
             lo, hi = mesh.bounds * 1000.0
             template = load_template(obj["template"])
-            names, _ = shapes.object_keypoints(template.shape, obj["dimensions"])
             models_info[str(obj_id)] = {
                 "diameter": float(np.linalg.norm(hi - lo)),  # bounding-box diagonal, mm
                 "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
                 "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2]),
                 "binsynth_category": categories[obj["category_id"]]["name"],
-                **_symmetries(shapes.keypoint_symmetries(template.shape, names)),
+                **_symmetries(template),
             }
 
         scene_dir = out / SPLIT / f"{scene_id:06d}"
@@ -120,7 +131,7 @@ def export_bop(root: Path, out: Path) -> dict:
                 visible = mask_utils.decode(ann["segmentation"]).astype(bool)
                 amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
                 canvas[h:2 * h, w:2 * w] |= amodal  # the amodal mask also holds V's rare off-centre pixels
-                gts.append({"obj_id": bop_object_id(scene_id, ann["instance_id"]),
+                gts.append({"obj_id": obj_ids[ann["instance_id"]],
                             "cam_R_m2c": pose[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (pose[:3, 3] * 1000).tolist()})
                 count_all = int(canvas.sum())
                 infos.append({

@@ -122,3 +122,11 @@ def _remove_leftovers(out: Path) -> None:
         shutil.rmtree(partial)
     for temp in list(out.glob(".*.tmp*")) + list((out / SCENES).glob("*/.*.tmp*")):
         temp.unlink()
+
+
+def load_dataset_config(root: Path):
+    """The dataset's resolved config; reading it also registers the user mesh classes it names,
+    so tools that rebuild meshes from the recipes (BOP export, ADD) know them."""
+    from generator.config import load_config
+
+    return load_config(Path(root) / CONFIG)

@@ -1,0 +1,389 @@
+"""Operators: thin calls into ``generator`` with the panel's settings, errors shown as reports.
+
+The open scene is built from the same recipe (config + scene index) and by the same backend
+functions as a headless run, so what the user sees is what a batch renders.
+"""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+from mathutils import Vector
+
+from generator.camera import T_CV_FROM_BLENDER, intrinsics_from_config
+from generator.config import ConfigError, load_config
+from generator.recipe import View, sample_scene_recipe, sample_view
+from generator.records import PhysicsResult, RemovedObject, SceneError
+from generator.writers.layout import OutputError
+
+from . import schema_props
+from .batch import BatchJob
+
+ROLE = "binsynth_role"  # custom property: bin, table, spawn_volume, camera, light (authored) or object, collision
+BUILT = "binsynth_built"  # set on what the add-on built (rebuilt on every build); user-tagged objects stay
+INSTANCE = "binsynth_instance"
+USER_ERRORS = (ConfigError, SceneError, OutputError, OSError)
+
+
+def settings(context):
+    return context.scene.binsynth
+
+
+def _reported(operator, error: Exception) -> set:
+    operator.report({"ERROR"}, str(error).splitlines()[0] if str(error) else type(error).__name__)
+    return {"CANCELLED"}
+
+
+def _tag_new(scene, before: set, role_of) -> None:
+    for obj in scene.objects:
+        if obj.name not in before:
+            obj[ROLE] = role_of(obj)
+            obj[BUILT] = True
+
+
+def clear_built(scene) -> None:
+    """Remove what the add-on built; the user's own (tagged) objects and cameras stay."""
+    for obj in [o for o in scene.objects if o.get(BUILT)]:
+        bpy.data.objects.remove(obj, do_unlink=True)
+
+
+def build_open_scene(context):
+    """(config, recipe, BuiltScene) of the panel's settings, built into the open scene."""
+    from generator.blender import backend
+
+    config = schema_props.to_config(settings(context))
+    recipe = sample_scene_recipe(config, settings(context).scene_index)
+    scene = context.scene
+    clear_built(scene)
+    before = {o.name for o in scene.objects}
+    built = backend.build_scene(recipe)
+    roles = {built.bin.name: "bin", built.table.name: "table"}
+    for instance_id, obj in built.objects.items():
+        roles[obj.name] = "object"
+        obj[INSTANCE] = instance_id
+    _tag_new(scene, before, lambda o: roles.get(o.name, "collision" if o.parent else "light"))
+    scene.pop("binsynth_physics", None)
+    return config, recipe, built
+
+
+class BINSYNTH_OT_build_scene(bpy.types.Operator):
+    """Build (or reset) the bin, table, lights and objects of the configured scene"""
+    bl_idname = "binsynth.build_scene"
+    bl_label = "Build bin scene"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        try:
+            _, recipe, _ = build_open_scene(context)
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        self.report({"INFO"}, f"built scene {recipe.scene_id}: {len(recipe.objects)} objects")
+        return {"FINISHED"}
+
+
+class BINSYNTH_OT_drop_objects(bpy.types.Operator):
+    """Drop the objects into the bin with the rigid-body solver, in the open scene"""
+    bl_idname = "binsynth.drop_objects"
+    bl_label = "Drop objects"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from generator.blender import backend
+
+        try:
+            config, recipe, built = build_open_scene(context)
+            physics = backend.drop(context.scene, built, recipe, config)
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        context.scene["binsynth_physics"] = json.dumps({"removed": [[r.instance_id, r.reason] for r in physics.removed],
+                                                        "waves": physics.waves})
+        self.report({"INFO"}, f"{len(physics.poses)} objects settled, {len(physics.removed)} fell out")
+        return {"FINISHED"}
+
+
+class BINSYNTH_OT_add_camera(bpy.types.Operator):
+    """Add a camera view sampled from the configured ranges and make it the active camera"""
+    bl_idname = "binsynth.add_camera"
+    bl_label = "Add camera view"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from generator.blender import render
+
+        try:
+            config = schema_props.to_config(settings(context))
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        scene = context.scene
+        count = sum(1 for o in scene.objects if o.get(ROLE) == "camera")
+        recipe = sample_scene_recipe(config, settings(context).scene_index)
+        rng = np.random.default_rng([config.dataset.seed, settings(context).scene_index, 1000 + count])
+        view = sample_view(config, recipe.bin, rng, count)
+        camera = render.create_camera(scene, view.intrinsics, config.camera)
+        camera.name = f"binsynth_view_{count:02d}"
+        camera[ROLE] = "camera"
+        render.place_camera(camera, view)
+        self.report({"INFO"}, f"added {camera.name}")
+        return {"FINISHED"}
+
+
+def current_physics(scene, recipe) -> PhysicsResult:
+    """The poses of the objects as they are now in the open scene (moved by hand or not)."""
+    stored = json.loads(scene.get("binsynth_physics", '{"removed": [], "waves": []}'))
+    poses = {o[INSTANCE]: np.array(o.matrix_world, dtype=float) for o in scene.objects
+             if o.get(ROLE) == "object" and o.get(BUILT)}
+    if not poses:
+        raise SceneError("no binsynth objects in the open scene: build the scene and drop the objects first")
+    return PhysicsResult(poses, [RemovedObject(i, reason) for i, reason in stored["removed"]], stored["waves"], 0.0)
+
+
+class BINSYNTH_OT_render_view(bpy.types.Operator):
+    """Render the active camera with every label into the output folder (a one-scene dataset)"""
+    bl_idname = "binsynth.render_view"
+    bl_label = "Render view with labels"
+
+    def execute(self, context):
+        from generator import pipeline
+
+        scene = context.scene
+        try:
+            if scene.camera is None:
+                raise SceneError("no active camera: add a camera view first")
+            config = schema_props.to_config(settings(context))
+            recipe = sample_scene_recipe(config, settings(context).scene_index)
+            T_world_from_cam = np.array(scene.camera.matrix_world, dtype=float) @ np.linalg.inv(T_CV_FROM_BLENDER)
+            recipe = replace(recipe, views=[View(0, intrinsics_from_config(config.camera), T_world_from_cam)])
+            out = Path(bpy.path.abspath(settings(context).output_dir))
+            active = scene.camera
+            try:
+                summary = pipeline.generate_open_scene(config, recipe, scene, current_physics(scene, recipe), out,
+                                                       overwrite=True)
+            finally:
+                scene.camera = active  # rendering goes through binsynth's own camera
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        self.report({"INFO"}, f"wrote {summary.annotations} annotations to {out}")
+        return {"FINISHED"}
+
+
+class BINSYNTH_OT_preview_labels(bpy.types.Operator):
+    """Draw the rendered view's labels over its image and show it in an Image Editor"""
+    bl_idname = "binsynth.preview_labels"
+    bl_label = "Preview labels"
+
+    def execute(self, context):
+        from generator.writers.preview import write_previews
+
+        out = Path(bpy.path.abspath(settings(context).output_dir))
+        try:
+            coco = json.loads((out / "annotations.json").read_text(encoding="utf-8"))
+            written = write_previews(out, coco, out / "previews", superquadrics=True)
+        except FileNotFoundError:
+            return _reported(self, SceneError(f"{out}: nothing rendered yet: render a view with labels first"))
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        image = bpy.data.images.load(str(written[0]), check_existing=False)
+        image.name = "binsynth preview"
+        for area in (context.screen.areas if context.screen else []):
+            if area.type == "IMAGE_EDITOR":
+                area.spaces.active.image = image
+                break
+        self.report({"INFO"}, f"preview: {written[0]}")
+        return {"FINISHED"}
+
+
+class BINSYNTH_OT_save_config(bpy.types.Operator, ExportHelper):
+    """Save the panel's settings as a YAML config (the headless CLI reads it as it is)"""
+    bl_idname = "binsynth.save_config"
+    bl_label = "Save config"
+    filename_ext = ".yaml"
+
+    def execute(self, context):
+        import yaml
+
+        from generator.writers import atomic
+
+        try:
+            config = schema_props.to_config(settings(context))
+            atomic.write_text(Path(self.filepath), yaml.safe_dump(config.to_dict(), sort_keys=False))
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        self.report({"INFO"}, f"saved {self.filepath}")
+        return {"FINISHED"}
+
+
+class BINSYNTH_OT_load_config(bpy.types.Operator, ImportHelper):
+    """Load a YAML config into the panel"""
+    bl_idname = "binsynth.load_config"
+    bl_label = "Load config"
+    filename_ext = ".yaml"
+
+    def execute(self, context):
+        try:
+            schema_props.load_into(settings(context), load_config(self.filepath))
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        self.report({"INFO"}, f"loaded {self.filepath}")
+        return {"FINISHED"}
+
+
+TAG_ROLES = [("bin", "Bin", "the container objects are dropped into (passive collider)"),
+             ("table", "Table", "what the bin stands on (passive collider)"),
+             ("spawn_volume", "Spawn volume", "its bounding box is where objects are spawned and what counts as inside"),
+             ("camera", "Camera", "a viewpoint of the camera rig (views cycle through the rig)"),
+             ("light", "Light", "keep the scene's own lights and world instead of binsynth's"),
+             ("none", "None", "remove the tag")]
+
+
+class BINSYNTH_OT_tag_selected(bpy.types.Operator):
+    """Tag the selected objects for use in a scene template"""
+    bl_idname = "binsynth.tag_selected"
+    bl_label = "Tag selected"
+    bl_options = {"REGISTER", "UNDO"}
+
+    role: bpy.props.EnumProperty(items=TAG_ROLES, name="role")
+
+    def execute(self, context):
+        selected = list(context.selected_objects)
+        if not selected:
+            return _reported(self, SceneError("select the objects to tag first"))
+        for obj in selected:
+            if self.role == "none":
+                obj.pop(ROLE, None)
+            else:
+                obj[ROLE] = self.role
+        self.report({"INFO"}, f"tagged {len(selected)} object(s) as {self.role}")
+        return {"FINISHED"}
+
+
+def describe_open_scene(scene, blend: Path):
+    """The SceneTemplate of the open scene's tagged objects (what a headless run will use)."""
+    from generator.scene_template import SceneTemplate
+
+    user = [o for o in scene.objects if not o.get(BUILT)]
+    bins = [o for o in user if o.get(ROLE) == "bin" and o.type == "MESH"]
+    if len(bins) != 1:
+        raise SceneError(f"{len(bins)} mesh objects are tagged as bin; tag exactly one")
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = bins[0].evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        vertices = np.array([v.co for v in mesh.vertices], dtype=float)
+        faces = np.array([t.vertices for t in mesh.loop_triangles], dtype=np.int64)
+    finally:
+        evaluated.to_mesh_clear()
+    world = np.array(bins[0].matrix_world, dtype=float)
+    vertices = vertices @ world[:3, :3].T + world[:3, 3]
+    spawn = [o for o in user if o.get(ROLE) == "spawn_volume"]
+    spawn_box = None
+    if spawn:
+        corners = np.array([spawn[0].matrix_world @ Vector(c) for c in spawn[0].bound_box], dtype=float)
+        spawn_box = (tuple(corners.min(axis=0).tolist()), tuple(corners.max(axis=0).tolist()))
+    cameras = [np.array(o.matrix_world, dtype=float) @ np.linalg.inv(T_CV_FROM_BLENDER)
+               for o in sorted(user, key=lambda o: o.name) if o.get(ROLE) == "camera" and o.type == "CAMERA"]
+    has_lights = any(o.get(ROLE) == "light" for o in user)
+    return SceneTemplate(blend, vertices, faces, spawn_box, cameras, has_lights)
+
+
+class BINSYNTH_OT_save_template(bpy.types.Operator, ExportHelper):
+    """Save the open scene (without binsynth's generated objects) as a scene template and point the config at it"""
+    bl_idname = "binsynth.save_template"
+    bl_label = "Save scene template"
+    filename_ext = ".blend"
+
+    def execute(self, context):
+        from generator.scene_template import description_path, load_scene_template
+        from generator.writers import atomic
+
+        blend = Path(self.filepath)
+        try:
+            template = describe_open_scene(context.scene, blend)
+            clear_built(context.scene)  # headless runs generate the pile themselves
+            bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+            atomic.write_json(description_path(blend), template.to_json())
+            load_scene_template.cache_clear()
+            settings(context).bin.template_blend = str(blend)
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        self.report({"INFO"}, f"saved scene template {blend} (bin.template_blend is set)")
+        return {"FINISHED"}
+
+
+_JOBS: dict[str, BatchJob] = {}  # the running batch per window manager (one at a time)
+
+
+class BINSYNTH_OT_batch_generate(bpy.types.Operator):
+    """Generate the whole dataset in a background process; progress in the status bar, Esc cancels"""
+    bl_idname = "binsynth.batch_generate"
+    bl_label = "Generate dataset in background"
+
+    wait: bpy.props.BoolProperty(default=False, options={"SKIP_SAVE"},
+                                 description="block until done (scripts and tests without a UI event loop)")
+
+    def execute(self, context):
+        if "batch" in _JOBS:
+            return _reported(self, SceneError("a batch is already running; cancel it first"))
+        try:
+            config = schema_props.to_config(settings(context))
+            job = BatchJob(config.to_dict(), Path(bpy.path.abspath(settings(context).output_dir)))
+        except USER_ERRORS as exc:
+            return _reported(self, exc)
+        _JOBS["batch"] = job
+        if self.wait:
+            job.process.wait()
+            return self._finish(context, job)
+        self._timer = context.window_manager.event_timer_add(0.5, window=context.window)
+        context.window_manager.modal_handler_add(self)
+        context.window_manager.progress_begin(0, job.scenes)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        job = _JOBS["batch"]
+        if event.type == "ESC":
+            job.cancel()
+        if job.finished():
+            return self._finish(context, job)
+        if event.type == "TIMER":
+            done = job.done_scenes()
+            context.window_manager.progress_update(done)
+            context.workspace.status_text_set(f"binsynth: {done}/{job.scenes} scenes in {job.out_dir} (Esc cancels)")
+        return {"PASS_THROUGH"}
+
+    def _finish(self, context, job):
+        _JOBS.pop("batch", None)
+        if getattr(self, "_timer", None):
+            context.window_manager.event_timer_remove(self._timer)
+            context.window_manager.progress_end()
+            context.workspace.status_text_set(None)
+        error = job.error()
+        job.close()
+        if job.cancelled:
+            self.report({"WARNING"}, "batch cancelled; run it again to resume where it stopped")
+            return {"CANCELLED"}
+        if error:
+            return _reported(self, SceneError(error))
+        self.report({"INFO"}, f"batch done: {job.done_scenes()} scenes in {job.out_dir}")
+        return {"FINISHED"}
+
+
+class BINSYNTH_OT_batch_cancel(bpy.types.Operator):
+    """Stop the running batch (finished scenes are kept; generating again resumes)"""
+    bl_idname = "binsynth.batch_cancel"
+    bl_label = "Cancel batch"
+
+    @classmethod
+    def poll(cls, context):
+        return "batch" in _JOBS
+
+    def execute(self, context):
+        _JOBS["batch"].cancel()  # the modal operator sees the process end and reports
+        return {"FINISHED"}
+
+
+CLASSES = (BINSYNTH_OT_build_scene, BINSYNTH_OT_drop_objects, BINSYNTH_OT_add_camera, BINSYNTH_OT_render_view,
+           BINSYNTH_OT_preview_labels, BINSYNTH_OT_save_config, BINSYNTH_OT_load_config, BINSYNTH_OT_tag_selected,
+           BINSYNTH_OT_save_template, BINSYNTH_OT_batch_generate, BINSYNTH_OT_batch_cancel)

@@ -1,0 +1,89 @@
+"""Authored scene templates: a .blend a user built in Blender, with objects tagged in the add-on's
+panel (``binsynth_role``: bin, table, spawn_volume, camera, light), and its description
+``<file>.blend.json`` written beside it when the add-on saves the template.
+
+The description holds what the recipe needs before Blender runs (pure numpy): the bin's mesh in
+world coordinates, the spawn volume, the camera rig. Headless runs open the .blend itself and
+use its tagged objects instead of the procedural bin, table, lights and viewpoints.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from generator.config import ConfigError
+
+ROLES = ("bin", "table", "spawn_volume", "camera", "light")
+
+
+@dataclass(frozen=True)
+class SceneTemplate:
+    blend: Path
+    bin_vertices: np.ndarray  # world frame, metres
+    bin_faces: np.ndarray
+    spawn_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None  # world AABB (min, max)
+    cameras: list[np.ndarray]  # T_world_from_cam (OpenCV axes), one per tagged camera
+    has_lights: bool  # the template brings its own lights and world
+
+    def bin_mesh(self) -> trimesh.Trimesh:
+        return trimesh.Trimesh(self.bin_vertices, self.bin_faces, process=False)
+
+    def rim_z(self) -> float:
+        return float(self.bin_vertices[:, 2].max())
+
+    def centre_xy(self) -> tuple[float, float]:
+        lo, hi = self._footprint()
+        return float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2)
+
+    def half_extents(self) -> tuple[float, float]:
+        """Half extents (x, y) of the opening: the spawn volume, else 80% of the bin's footprint."""
+        lo, hi = self._footprint()
+        return float((hi[0] - lo[0]) / 2), float((hi[1] - lo[1]) / 2)
+
+    def _footprint(self):
+        if self.spawn_box is not None:
+            return np.asarray(self.spawn_box[0]), np.asarray(self.spawn_box[1])
+        lo, hi = self.bin_vertices.min(axis=0), self.bin_vertices.max(axis=0)
+        centre, half = (lo + hi) / 2, 0.4 * (hi - lo)
+        return centre - half, centre + half
+
+    def floor_z(self) -> float:
+        """Top of the bin's floor: the first surface a ray straight down from above the centre hits."""
+        cx, cy = self.centre_xy()
+        hits, _, _ = self.bin_mesh().ray.intersects_location([[cx, cy, self.rim_z() + 1.0]], [[0.0, 0.0, -1.0]])
+        return float(hits[:, 2].max()) if len(hits) else float(self.bin_vertices[:, 2].min())
+
+    def to_json(self) -> dict:
+        return {"bin": {"vertices": np.round(self.bin_vertices, 9).tolist(), "faces": self.bin_faces.tolist()},
+                "spawn_box": self.spawn_box, "cameras": [np.round(c, 9).tolist() for c in self.cameras],
+                "has_lights": self.has_lights}
+
+
+def description_path(blend: Path) -> Path:
+    return Path(str(blend) + ".json")
+
+
+@lru_cache(maxsize=8)
+def load_scene_template(blend: str) -> SceneTemplate:
+    path = Path(blend)
+    if not path.is_file():
+        raise ConfigError(f"{path}: scene template not found")
+    described = description_path(path)
+    try:
+        data = json.loads(described.read_text(encoding="utf-8"))
+        template = SceneTemplate(path, np.asarray(data["bin"]["vertices"], float), np.asarray(data["bin"]["faces"], int),
+                                 tuple(tuple(c) for c in data["spawn_box"]) if data["spawn_box"] else None,
+                                 [np.asarray(c, float) for c in data["cameras"]], bool(data["has_lights"]))
+    except FileNotFoundError:
+        raise ConfigError(f"{described}: missing; save the template from the binsynth panel (Save scene template)") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{described}: not a binsynth scene description ({type(exc).__name__})") from None
+    if len(template.bin_faces) == 0:
+        raise ConfigError(f"{described}: the template has no object tagged as bin")
+    return template

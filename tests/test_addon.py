@@ -1,0 +1,189 @@
+"""The Blender add-on, headless in the bpy module: register it, run every operator, check what
+they made, unregister cleanly. Real bpy, real Bullet, real Cycles."""
+
+from __future__ import annotations
+
+import sys
+import tomllib
+import zipfile
+
+import bpy
+import numpy as np
+import pytest
+
+from tests.conftest import REPO, TINY_CONFIG, read_json
+
+
+@pytest.fixture
+def addon(tmp_path):
+    """The add-on package registered into a fresh empty file, the panel set to a tiny config."""
+    import blender_addon
+    from generator.config import validate
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    before = set(dir(bpy.types))
+    blender_addon.register()
+    settings = bpy.context.scene.binsynth
+    config = validate({**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1, "views_per_scene": 1}}, "t")
+    blender_addon.schema_props.load_into(settings, config)
+    settings.output_dir = str(tmp_path / "out")
+    yield blender_addon, config
+    blender_addon.unregister()
+    assert not hasattr(bpy.types.Scene, "binsynth")
+    assert not [name for name in set(dir(bpy.types)) - before if name.startswith("BINSYNTH")]
+    assert not blender_addon.operators._JOBS
+
+
+def _objects_by_role(role):
+    return {o.name: o for o in bpy.context.scene.objects if o.get("binsynth_role") == role}
+
+
+def test_panel_settings_are_the_config_schema_and_round_trip(addon, tmp_path):
+    module, config = addon
+    from generator.config import Config, load_config
+
+    settings = bpy.context.scene.binsynth
+    for section, section_field in Config.model_fields.items():  # every schema field has a property
+        group = getattr(settings, section)
+        assert set(section_field.annotation.model_fields) <= set(group.bl_rna.properties.keys())
+    assert module.schema_props.to_config(settings) == config
+    settings.bin.height_m = 0.2
+    settings.objects.classes = "{mug: 2, box: 1}"
+    assert bpy.ops.binsynth.save_config(filepath=str(tmp_path / "saved.yaml")) == {"FINISHED"}
+    saved = load_config(tmp_path / "saved.yaml")  # the file the headless CLI reads
+    assert saved.bin.height_m == pytest.approx(0.2) and saved.objects.classes == {"mug": 2.0, "box": 1.0}
+    module.schema_props.load_into(settings, config)
+    assert bpy.ops.binsynth.load_config(filepath=str(tmp_path / "saved.yaml")) == {"FINISHED"}
+    assert module.schema_props.to_config(settings) == saved
+
+
+def test_bad_settings_are_reported_not_raised(addon, tmp_path):
+    settings = bpy.context.scene.binsynth
+    settings.objects.classes = "{no_such_class: 1}"
+    with pytest.raises(RuntimeError, match="unknown template 'no_such_class'"):  # bpy turns an ERROR report into this
+        bpy.ops.binsynth.build_scene()
+    settings.objects.classes = "{box: 1}"
+    with pytest.raises(RuntimeError, match="no active camera"):
+        bpy.ops.binsynth.render_view()
+
+
+def test_the_ui_scene_equals_the_headless_scene_and_renders_with_labels(addon, tmp_path):
+    module, config = addon
+    from generator.blender import backend
+    from generator.recipe import sample_scene_recipe
+
+    assert bpy.ops.binsynth.build_scene() == {"FINISHED"}
+    recipe = sample_scene_recipe(config, 0)
+    assert len(_objects_by_role("object")) == len(recipe.objects) and len(_objects_by_role("bin")) == 1
+    assert bpy.ops.binsynth.drop_objects() == {"FINISHED"}
+    ui_poses = {o["binsynth_instance"]: np.array(o.matrix_world) for o in _objects_by_role("object").values()}
+
+    assert bpy.ops.binsynth.add_camera() == {"FINISHED"}
+    camera = bpy.context.scene.camera
+    assert camera is not None and camera.get("binsynth_role") == "camera"
+    assert bpy.ops.binsynth.render_view() == {"FINISHED"}
+    out = tmp_path / "out"
+    coco = read_json(out / "annotations.json")
+    assert len(coco["images"]) == 1 and coco["annotations"]
+    assert {a["instance_id"] for a in coco["annotations"]} <= set(ui_poses)
+    scene_record = read_json(out / "scenes" / "000000" / "scene.json")
+    for obj in scene_record["objects"]:
+        assert np.allclose(obj["T_world_from_object"], ui_poses[obj["instance_id"]], atol=1e-6)
+
+    assert bpy.ops.binsynth.preview_labels() == {"FINISHED"}
+    assert "binsynth preview" in bpy.data.images and list((out / "previews").glob("*.png"))
+
+    # the same config and seed headless (a fresh file, the backend the CLI uses): the same pile
+    _, physics, _ = backend.build_and_drop(recipe, config)
+    assert set(physics.poses) == set(ui_poses)
+    for instance_id, pose in physics.poses.items():
+        assert np.allclose(pose, ui_poses[instance_id], atol=1e-6)
+
+
+def test_batch_runs_the_cli_in_a_background_process(addon, tmp_path):
+    module, config = addon
+    assert bpy.ops.binsynth.batch_generate(wait=True) == {"FINISHED"}
+    out = tmp_path / "out"
+    assert read_json(out / "manifest.json")["scenes"] == 1
+
+
+def test_batch_cancel_stops_the_process_and_keeps_a_resumable_output(addon, tmp_path):
+    module, config = addon
+    settings = bpy.context.scene.binsynth
+    settings.dataset.scenes = 50
+    job = module.batch.BatchJob(module.schema_props.to_raw(settings), tmp_path / "out")
+    try:
+        assert not job.finished()
+        job.cancel()
+        assert job.finished() and job.cancelled and job.error() is None
+    finally:
+        job.close()
+    assert not job.config_file.exists()
+
+
+def test_extension_zip_holds_a_valid_manifest_the_generator_and_the_add_on(tmp_path):
+    import subprocess
+
+    zip_path = tmp_path / "binsynth.zip"
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "build_extension.py"), "--out", str(zip_path),
+                             "--no-wheels"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    with zipfile.ZipFile(zip_path) as archive:
+        names = set(archive.namelist())
+        manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
+        archive.extractall(tmp_path / "extension")
+    assert manifest["id"] == "binsynth" and manifest["type"] == "add-on" and manifest["blender_version_min"] >= "4.2.0"
+    for wheel in manifest["wheels"]:
+        assert wheel.removeprefix("./") in names
+    for required in ("__init__.py", "operators.py", "generator/__init__.py", "generator/config.py",
+                     "templates/objects/mug.yaml", "blender_entry.py"):
+        assert required in names
+    assert any(n.startswith("assets/cache/") for n in names)
+
+
+def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
+    """Model a bin off-centre in the open scene, tag it, a spawn volume and a rig camera in the
+    panel, save the template; a headless run then drops into that bin and renders from that camera."""
+    module, config = addon
+    from generator import pipeline, shapes
+    from generator.config import validate
+    from generator.scene_template import load_scene_template
+
+    tray = shapes.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 1.0, 0.02)
+    mesh = bpy.data.meshes.new("my_tray")
+    mesh.from_pydata(tray.vertices.tolist(), [], tray.faces.tolist())
+    tray_obj = bpy.data.objects.new("my_tray", mesh)
+    tray_obj.location = (0.4, -0.1, 0.0)
+    bpy.context.scene.collection.objects.link(tray_obj)
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.4, -0.1, 0.07))
+    spawn = bpy.context.active_object
+    spawn.scale = (0.28, 0.22, 0.1)
+    camera = bpy.data.objects.new("rig_camera", bpy.data.cameras.new("rig_camera"))
+    camera.location = (0.4, -0.1, 1.0)  # straight down over the tray
+    bpy.context.scene.collection.objects.link(camera)
+    for obj, role in ((tray_obj, "bin"), (spawn, "spawn_volume"), (camera, "camera")):
+        for o in bpy.context.scene.objects:
+            o.select_set(o is obj)
+        assert bpy.ops.binsynth.tag_selected(role=role) == {"FINISHED"}
+    blend = tmp_path / "my_cell.blend"
+    assert bpy.ops.binsynth.save_template(filepath=str(blend)) == {"FINISHED"}
+    template = load_scene_template(str(blend))
+    assert template.centre_xy() == pytest.approx((0.4, -0.1), abs=1e-6)
+    assert template.floor_z() == pytest.approx(0.008, abs=1e-6)
+    assert bpy.context.scene.binsynth.bin.template_blend == str(blend)
+
+    headless = validate({**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1, "views_per_scene": 1},
+                         "objects": {"count": [3, 3], "classes": {"box": 1, "fruit": 1}},
+                         "bin": {"template_blend": str(blend)}}, "template run")
+    out = tmp_path / "dataset"
+    pipeline.generate(headless, out)
+    scene = read_json(out / "scenes" / "000000" / "scene.json")
+    assert scene["objects"], scene["removed"]
+    (lo_x, lo_y, _), (hi_x, hi_y, _) = template.spawn_box
+    for obj in scene["objects"]:
+        x, y, z = np.array(obj["T_world_from_object"])[:3, 3]
+        assert lo_x < x < hi_x and lo_y < y < hi_y and 0.008 < z < 0.12  # inside the authored tray
+    coco = read_json(out / "annotations.json")
+    T_cam_from_world = np.array(coco["images"][0]["camera"]["T_cam_from_world"])
+    assert np.allclose(np.linalg.inv(T_cam_from_world), template.cameras[0], atol=1e-6)
+    assert coco["annotations"]  # the objects are seen from the rig camera
