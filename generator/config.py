@@ -222,6 +222,17 @@ class LabelsConfig(Section):
     level1_layer_limit: int = Field(2, ge=1, le=4, description="difficulty 1 needs every layer below this")
     keypoint_depth_tol_m: float = Field(0.01, gt=0, description="a keypoint is visible (v=2) when the rendered "
                                                                 "depth at its pixel is within this of its own")
+    superquadric_max_parts: int = Field(6, ge=1, le=32, description="mesh classes are fitted with at most this many "
+                                                                    "superquadric parts")
+    superquadric_min_volume_share: float = Field(
+        0.03, ge=0, lt=1, description="convex parts of a mesh below this share of its volume are dropped before fitting")
+
+    @model_validator(mode="after")
+    def _fit_settings(self):
+        from generator.labels import superquadric_fit
+
+        superquadric_fit.use_settings(self.superquadric_max_parts, self.superquadric_min_volume_share)
+        return self
 
 
 class Config(Section):
@@ -232,7 +243,7 @@ class Config(Section):
     physics: PhysicsConfig = PhysicsConfig()
     lighting: LightingConfig = LightingConfig()
     render: RenderConfig = RenderConfig()
-    labels: LabelsConfig = LabelsConfig()
+    labels: LabelsConfig = Field(default_factory=LabelsConfig)  # its validator sets the fit limits
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")

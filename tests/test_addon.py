@@ -93,8 +93,12 @@ def test_the_ui_scene_equals_the_headless_scene_and_renders_with_labels(addon, t
     assert bpy.ops.binsynth.preview_labels() == {"FINISHED"}
     assert "binsynth preview" in bpy.data.images and list((out / "previews").glob("*.png"))
 
-    # the same config and seed headless (a fresh file, the backend the CLI uses): the same pile
-    _, physics, _ = backend.build_and_drop(recipe, config)
+    # the config saved from the panel, run headless (a fresh file, the backend the CLI uses): the same pile
+    from generator.config import load_config
+
+    assert bpy.ops.binsynth.save_config(filepath=str(tmp_path / "from_ui.yaml")) == {"FINISHED"}
+    saved = load_config(tmp_path / "from_ui.yaml")
+    _, physics, _ = backend.build_and_drop(sample_scene_recipe(saved, 0), saved)
     assert set(physics.poses) == set(ui_poses)
     for instance_id, pose in physics.poses.items():
         assert np.allclose(pose, ui_poses[instance_id], atol=1e-6)

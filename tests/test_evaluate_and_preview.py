@@ -166,10 +166,11 @@ def test_add_and_add_s(dataset, gt, tmp_path):
     assert result.returncode == 0 and "ADD < 0.1 d: 1.0000" in result.stdout
 
 
-def test_bop_export_matches_the_coco_labels(dataset, gt, tmp_path):
+def test_bop_export_matches_the_coco_labels(any_dataset, tmp_path):
     import cv2
     import trimesh
 
+    dataset, gt = any_dataset, read_json(any_dataset / "annotations.json")
     out = tmp_path / "bop"
     result = subprocess.run([sys.executable, "-m", "generator", "export", str(dataset), str(out), "--format", "bop"],
                             cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -191,7 +192,10 @@ def test_bop_export_matches_the_coco_labels(dataset, gt, tmp_path):
         depth = read_depth_exr(dataset / image["depth_file"])
         assert np.abs(depth_png * camera["depth_scale"] / 1000.0 - depth).max() < 1e-4
         for gt_id, (entry, info, ann) in enumerate(zip(gts, infos, anns)):
-            assert entry["obj_id"] == 1_000_000 + image["scene_id"] * 1000 + ann["instance_id"]
+            if 100 <= ann["category_id"] < 1000:  # a YCB class: one model per class, its category id
+                assert entry["obj_id"] == ann["category_id"]
+            else:  # procedural instances each have their own dimensions, so their own model
+                assert entry["obj_id"] == 1_000_000 + image["scene_id"] * 1000 + ann["instance_id"]
             assert np.allclose(np.array(entry["cam_R_m2c"]).reshape(3, 3), ann["pose"]["R"])
             assert np.allclose(np.array(entry["cam_t_m2c"]) / 1000.0, ann["pose"]["t"])
             stem = f"{image['view_id']:06d}_{gt_id:06d}.png"
@@ -206,4 +210,4 @@ def test_bop_export_matches_the_coco_labels(dataset, gt, tmp_path):
             info_model = models[str(entry["obj_id"])]
             assert np.allclose(model.bounds[0], [info_model["min_x"], info_model["min_y"], info_model["min_z"]],
                                atol=1e-3)
-            assert info_model["size_x"] < 300  # millimetres
+            assert info_model["size_x"] < 400  # millimetres (the YCB hammer is 333 mm long)

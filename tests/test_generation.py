@@ -353,6 +353,8 @@ def test_pose_and_keypoints_agree_with_the_render(any_dataset):
 
 
 def test_superquadric_labels_follow_the_object_into_the_camera_frame(any_dataset):
+    import cv2
+
     from generator.labels.superquadrics import Superquadric
 
     coco = read_json(any_dataset / "annotations.json")
@@ -373,5 +375,15 @@ def test_superquadric_labels_follow_the_object_into_the_camera_frame(any_dataset
         # canonical: exponents in [0.1, 2], and eps2 <= 1 wherever the duality applies (a_x ~ a_y)
         assert all(0.1 <= p.eps1 <= 2 and 0.1 <= p.eps2 <= 2 for p in parts)
         assert all(p.eps2 <= 1 for p in parts if abs(p.scale[0] - p.scale[1]) <= 0.02 * max(p.scale[:2]))
+        # the camera-frame parts reproject inside the object's amodal mask (grown by 2 px for the
+        # rasterised edge); approximate and fitted parts may bulge a little past the silhouette
+        K = np.array(image["camera"]["K"])
+        amodal = cv2.dilate(mask_utils.decode(ann["amodal_segmentation"]), np.ones((5, 5), np.uint8)).astype(bool)
+        surface = np.vstack([p.sample_surface(400, seed=0) for p in parts])
+        u = np.round(K[0, 0] * surface[:, 0] / surface[:, 2] + K[0, 2] - 0.5).astype(int)
+        v = np.round(K[1, 1] * surface[:, 1] / surface[:, 2] + K[1, 2] - 0.5).astype(int)
+        inside = (u >= 0) & (u < image["width"]) & (v >= 0) & (v < image["height"])
+        share = amodal[v[inside], u[inside]].mean()
+        assert share > (0.99 if ann["category_id"] in exact else 0.85), (ann["category_id"], share)
         checked += 1
     assert checked

@@ -160,7 +160,9 @@ def test_two_workers_give_the_same_dataset_as_one(tmp_path, small_config, single
     out = tmp_path / "ds"
     cli("generate", "--config", small_config, "--out", out, "--workers", "2", "--quiet")
     assert (out / "annotations.json").read_bytes() == (single_run / "annotations.json").read_bytes()
-    assert read_json(out / "manifest.json")["blender_version"].startswith("5.0")
+    import bpy
+
+    assert read_json(out / "manifest.json")["blender_version"] == bpy.app.version_string  # the workers' Blender
 
 
 def test_ray_runs_shards_on_a_local_instance_and_merges_them(tmp_path, small_config, single_run):

@@ -197,3 +197,41 @@ def test_exact_template_parts_and_an_independent_fit_agree(name):
     # as surfaces: the fit is at least about as close to the mesh as the declared parts
     declared_quality = fit_quality(mesh, declared)
     assert fit.quality["chamfer_l1_m"] < declared_quality["chamfer_l1_m"] + 0.003, (fit.quality, declared_quality)
+
+
+def test_fit_command_prints_parts_and_writes_the_fitted_shapes(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from generator import shapes
+    from tests.conftest import REPO
+
+    shapes.box(0.08, 0.05, 0.03).export(tmp_path / "block.stl")
+    result = subprocess.run([sys.executable, "-m", "generator", "fit", str(tmp_path / "block.stl"), "--ply",
+                             str(tmp_path / "fit.ply"), "--json", str(tmp_path / "fit.json")],
+                            cwd=REPO, capture_output=True, text=True, timeout=300,
+                            env={**os.environ, "BINSYNTH_CACHE_DIR": str(tmp_path / "cache")})
+    assert result.returncode == 0, result.stderr
+    assert "1 part(s)" in result.stdout and "Chamfer-L1" in result.stdout
+    fitted = json.loads((tmp_path / "fit.json").read_text())
+    (part,) = fitted["parts"]
+    assert sorted(part["scale"]) == pytest.approx([0.015, 0.025, 0.04], abs=0.001)
+    shape = trimesh.load(tmp_path / "fit.ply")
+    assert np.allclose(sorted(shape.extents), [0.03, 0.05, 0.08], atol=0.002)
+    bad = subprocess.run([sys.executable, "-m", "generator", "fit", str(tmp_path / "nothing.stl")],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "mesh file not found" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_fit_limits_come_from_the_config():
+    from generator.config import validate
+    from generator.labels import superquadric_fit
+
+    try:
+        validate({"labels": {"superquadric_max_parts": 2, "superquadric_min_volume_share": 0.1}}, "t")
+        assert superquadric_fit._ACTIVE[0].max_parts == 2 and superquadric_fit._ACTIVE[0].min_volume_share == 0.1
+    finally:
+        validate({}, "defaults")
+    assert superquadric_fit._ACTIVE[0] == superquadric_fit.FitSettings()

@@ -342,6 +342,20 @@ def cached_mesh_fit(mesh: trimesh.Trimesh, settings: FitSettings = FitSettings()
     return _from_record(found)
 
 
+_ACTIVE = [FitSettings()]  # set from the config (labels.superquadric_*) when it is read
+
+
+def use_settings(max_parts: int, min_volume_share: float) -> None:
+    """Fit mesh classes with these limits from now on (the shipped YCB fits use the defaults)."""
+    chosen = replace(FitSettings(), max_parts=max_parts, min_volume_share=min_volume_share)
+    if chosen != _ACTIVE[0]:
+        from generator import templates
+
+        _ACTIVE[0] = chosen
+        class_fit.cache_clear()
+        templates.superquadric_schema.cache_clear()
+
+
 @lru_cache(maxsize=None)
 def class_fit(template_name: str) -> MeshFit:
     """The fitted parts of a mesh class at scale 1, in its object frame (origin at the centre of mass)."""
@@ -349,7 +363,7 @@ def class_fit(template_name: str) -> MeshFit:
 
     template = templates.load_template(template_name)
     mesh, centre = templates.class_mesh(template)
-    fit = cached_mesh_fit(mesh)
+    fit = cached_mesh_fit(mesh, _ACTIVE[0])
     shift = np.eye(4)
     shift[:3, 3] = -centre
     return MeshFit([p.transformed(shift) for p in fit.parts], fit.quality)
