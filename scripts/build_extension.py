@@ -3,8 +3,8 @@ dependency wheels listed in the manifest (Blender installs them when the zip is 
 
     .venv/bin/python scripts/build_extension.py [--out dist/binsynth-0.1.0.zip] [--platform manylinux_2_28_x86_64 ...]
 
-Wheels are downloaded for CPython 3.11 (Blender 4.2-5.0) and each ``--platform`` (default: Linux
-x86-64). ``bpy`` and ``numpy`` are left out: Blender is bpy and bundles numpy.
+Wheels are downloaded for CPython 3.11 (Blender 4.2-5.0) and the ``--platform`` tags of one OS
+(default: Linux x86-64; build one zip per OS). ``bpy`` and ``numpy`` are left out: Blender is bpy and bundles numpy.
 ``--no-wheels`` builds the zip without downloading (for checks; such a zip needs the
 dependencies installed by hand).
 """
@@ -30,19 +30,30 @@ def dependencies() -> list[str]:
     return [d for d in project["dependencies"] if re.split(r"[=<>~!\[ ]", d, maxsplit=1)[0].lower() not in PROVIDED_BY_BLENDER]
 
 
+LINUX_X64 = ["manylinux_2_28_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64"]  # what Blender 4.2+ runs on
+
+
 def download_wheels(folder: Path, platforms: list[str]) -> list[Path]:
-    for platform in platforms:
-        subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--only-binary=:all:", "--python-version", "3.11",
-                        "--implementation", "cp", "--platform", platform, "--dest", str(folder), *dependencies()],
-                       check=True)
+    """One pip run over all the tags: a wheel built for any of them will do."""
+    tags = [arg for platform in platforms for arg in ("--platform", platform)]
+    subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--only-binary=:all:", "--python-version", "3.11",
+                    "--implementation", "cp", *tags, "--dest", str(folder), *dependencies()], check=True)
     wheels = sorted(folder.glob("*.whl"))
     return [w for w in wheels if not re.match(r"(numpy|bpy)-", w.name)]
 
 
-def manifest_with_wheels(wheels: list[Path]) -> str:
+BLENDER_PLATFORMS = {"manylinux": "linux-x64", "macosx": "macos-arm64", "win_amd64": "windows-x64"}
+
+
+def manifest_with_wheels(wheels: list[Path], platforms: list[str]) -> str:
+    """The manifest with its wheels listed and, since wheels are binary, the one platform they are for."""
     text = (REPO / "blender_addon" / "blender_manifest.toml").read_text(encoding="utf-8")
+    if not wheels:
+        return text
     listed = ",\n".join(f'  "./wheels/{w.name}"' for w in wheels)
-    return re.sub(r"(?m)^wheels = \[\]$", f"wheels = [\n{listed}\n]" if wheels else "wheels = []", text)
+    text = re.sub(r"(?m)^wheels = \[\]$", f"wheels = [\n{listed}\n]", text)
+    blender = sorted({name for prefix, name in BLENDER_PLATFORMS.items() if any(p.startswith(prefix) for p in platforms)})
+    return text.replace("\n[permissions]", f'platforms = {blender!r}\n\n[permissions]'.replace("'", '"'))
 
 
 def build(out: Path, platforms: list[str], with_wheels: bool) -> Path:
@@ -51,7 +62,7 @@ def build(out: Path, platforms: list[str], with_wheels: bool) -> Path:
         wheels = download_wheels(Path(scratch), platforms) if with_wheels else []
         partial = out.with_name(out.name + ".partial")
         with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr("blender_manifest.toml", manifest_with_wheels(wheels))
+            archive.writestr("blender_manifest.toml", manifest_with_wheels(wheels, platforms))
             for path in sorted((REPO / "blender_addon").glob("*.py")):
                 archive.write(path, path.name)
             archive.write(REPO / "blender_entry.py", "blender_entry.py")
@@ -68,10 +79,11 @@ def build(out: Path, platforms: list[str], with_wheels: bool) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO / "dist" / "binsynth-0.1.0.zip")
-    parser.add_argument("--platform", action="append", help="wheel platform tag (repeatable)")
+    parser.add_argument("--platform", action="append", help="wheel platform tags, all of one OS (repeatable; "
+                                                              "default: Linux x86-64)")
     parser.add_argument("--no-wheels", action="store_true")
     args = parser.parse_args()
-    path = build(args.out, args.platform or ["manylinux_2_28_x86_64"], not args.no_wheels)
+    path = build(args.out, args.platform or LINUX_X64, not args.no_wheels)
     print(f"wrote {path}")
 
 
