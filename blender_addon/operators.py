@@ -13,6 +13,7 @@ import numpy as np
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 from mathutils import Vector
 
+from generator.blender.backend import ROLE_PROPERTY as ROLE  # bin, table, spawn_volume, camera, light; object, collision
 from generator.camera import T_CV_FROM_BLENDER, intrinsics_from_config
 from generator.config import ConfigError, load_config
 from generator.recipe import View, sample_scene_recipe, sample_view
@@ -22,7 +23,6 @@ from generator.writers.layout import OutputError
 from . import schema_props
 from .batch import BatchJob
 
-ROLE = "binsynth_role"  # custom property: bin, table, spawn_volume, camera, light (authored) or object, collision
 BUILT = "binsynth_built"  # set on what the add-on built (rebuilt on every build); user-tagged objects stay
 INSTANCE = "binsynth_instance"
 USER_ERRORS = (ConfigError, SceneError, OutputError, OSError)

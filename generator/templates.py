@@ -241,13 +241,14 @@ def register_mesh_classes(paths: list[str]) -> list[str]:
             raise ConfigError(f"{where}: class name {template.name!r} is taken by a shipped template; rename it")
         if template.name in names:
             raise ConfigError(f"{where}: two user meshes are both called {template.name!r}")
-        if "collision" not in raw:  # concave meshes collide as their convex decomposition
+        _USER_TEMPLATES[template.name] = template
+        _clear_geometry_caches()
+        if "collision" not in raw:  # concave meshes collide as their convex decomposition (same mesh: caches hold)
             mesh = class_mesh(template)[0]
             solidity = mesh.volume / mesh.convex_hull.volume
             template = template.model_copy(update={"collision": "convex_decomposition" if solidity < 0.9 else "convex_hull"})
             template._source_dir = mesh_file.parent
-        _USER_TEMPLATES[template.name] = template
-        _clear_geometry_caches()
+            _USER_TEMPLATES[template.name] = template
         names.append(template.name)
     for template in (load_template(n) for n in names):
         class_symmetry_permutations(template)  # a symmetry that maps no keypoint onto another is an error now
@@ -258,7 +259,8 @@ def _clear_geometry_caches() -> None:
     """A re-registered user class may have a new mesh: forget everything derived from the old one."""
     from generator.labels.superquadric_fit import class_fit
 
-    for cached in (_class_geometry, _instance_geometry, _class_symmetry_permutations, superquadric_schema, class_fit):
+    for cached in (_class_mesh, _class_geometry, _instance_geometry, _class_symmetry_permutations, superquadric_schema,
+                   class_fit):
         cached.cache_clear()
 
 
@@ -273,7 +275,13 @@ def _mesh_path(template: ObjectTemplate) -> Path:
 
 
 def class_mesh(template: ObjectTemplate) -> tuple[trimesh.Trimesh, np.ndarray]:
-    """(the class's mesh in its file frame, metres, repaired; its centre of mass)."""
+    """(the class's mesh in its file frame, metres, repaired; its centre of mass). Shared: do not modify."""
+    return _class_mesh(template.name)
+
+
+@lru_cache(maxsize=None)  # loaded and repaired once per process, for geometry, fits and checks alike
+def _class_mesh(name: str) -> tuple[trimesh.Trimesh, np.ndarray]:
+    template = load_template(name)
     with warnings.catch_warnings():
         if template.mesh.file.startswith("ycb:"):  # 20 shipped YCB scans need the same known repair: no news
             warnings.simplefilter("ignore", meshes.MeshRepairWarning)
