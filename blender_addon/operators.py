@@ -122,8 +122,7 @@ class BINSYNTH_OT_add_camera(bpy.types.Operator):
         recipe = sample_scene_recipe(config, settings(context).scene_index)
         rng = np.random.default_rng([config.dataset.seed, settings(context).scene_index, 1000 + count])
         view = sample_view(config, recipe.bin, rng, count)
-        camera = render.create_camera(scene, view.intrinsics, config.camera)
-        camera.name = f"binsynth_view_{count:02d}"
+        camera = render.create_camera(scene, view.intrinsics, config.camera, name=f"binsynth_view_{count:02d}")
         camera[ROLE] = "camera"
         render.place_camera(camera, view)
         self.report({"INFO"}, f"added {camera.name}")

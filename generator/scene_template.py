@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,10 @@ class SceneTemplate:
         return centre - half, centre + half
 
     def floor_z(self) -> float:
+        return self._floor_z
+
+    @cached_property  # a ray cast, asked once per object per scene
+    def _floor_z(self) -> float:
         """Top of the bin's floor: the first surface a ray straight down from above the centre hits."""
         cx, cy = self.centre_xy()
         hits, _, _ = self.bin_mesh().ray.intersects_location([[cx, cy, self.rim_z() + 1.0]], [[0.0, 0.0, -1.0]])

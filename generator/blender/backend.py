@@ -17,8 +17,8 @@ from generator.config import Config
 from generator.recipe import SceneRecipe
 from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError
 
-FLOOR_TOLERANCE_M = 0.01
-ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an authored scene  # a centre of mass this far below the floor top has fallen through
+FLOOR_TOLERANCE_M = 0.01  # a centre of mass this far below the floor top has fallen through
+ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an authored scene
 
 
 def _world_vertices(obj) -> np.ndarray:
@@ -131,9 +131,10 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
     """Render the recipe's views one by one (persistent data keeps the scene between them)."""
     with compat.silenced_output():
         render.configure_cycles(scene, config.render, seed=recipe.scene_id)
-    # A camera of binsynth's own, so the intrinsics are the config's whatever the open scene holds.
+    # A camera of binsynth's own, set to the config's intrinsics whatever the open scene holds
+    # (the add-on reuses it across renders, after the settings may have changed).
     camera = scene.objects.get(render.RENDER_CAMERA) or render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
-    scene.camera = camera
+    render.set_intrinsics(scene, camera, recipe.views[0].intrinsics, config.camera)
     for view in recipe.views:
         yield render.render_view(scene, camera, view, scratch_dir)
 

@@ -12,7 +12,6 @@ BLENDER_VERSION: tuple[int, int, int] = tuple(bpy.app.version)
 BLENDER_VERSION_STRING: str = bpy.app.version_string
 
 
-
 def set_multilayer_exr_output(image_settings) -> None:
     if BLENDER_VERSION >= (5, 0, 0):
         image_settings.media_type = "MULTI_LAYER_IMAGE"

@@ -60,8 +60,16 @@ RENDER_CAMERA = "binsynth_render_camera"
 
 
 def create_camera(scene, intr: Intrinsics, cam_cfg: CameraConfig, name: str = RENDER_CAMERA):
+    obj = bpy.data.objects.new(name, bpy.data.cameras.new(name))
+    scene.collection.objects.link(obj)
+    set_intrinsics(scene, obj, intr, cam_cfg)
+    return obj
+
+
+def set_intrinsics(scene, camera_obj, intr: Intrinsics, cam_cfg: CameraConfig) -> None:
+    """Make ``camera_obj`` the scene's camera with the config's K, resolution and clipping."""
     params = blender_camera_params(intr)
-    data = bpy.data.cameras.new("camera")
+    data = camera_obj.data
     data.sensor_fit = "HORIZONTAL"
     data.sensor_width = params.sensor_width_mm
     data.lens = params.lens_mm
@@ -69,15 +77,12 @@ def create_camera(scene, intr: Intrinsics, cam_cfg: CameraConfig, name: str = RE
     data.shift_y = params.shift_y
     data.clip_start = cam_cfg.clip_start_m
     data.clip_end = cam_cfg.clip_end_m
-    obj = bpy.data.objects.new(name, data)
-    scene.collection.objects.link(obj)
-    scene.camera = obj
+    scene.camera = camera_obj
     scene.render.resolution_x = intr.width
     scene.render.resolution_y = intr.height
     scene.render.resolution_percentage = 100
     scene.render.pixel_aspect_x = params.pixel_aspect_x
     scene.render.pixel_aspect_y = params.pixel_aspect_y
-    return obj
 
 
 def place_camera(camera_obj, view: View) -> None:
