@@ -27,12 +27,33 @@ class Intrinsics:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
+@dataclass(frozen=True)
+class CalibrationSource:
+    file: str  # file name only: the record must not depend on where the file lay
+    model: str  # distortion model named by the file (its coefficients are all zero)
+
+
+@dataclass(frozen=True)
+class CalibratedIntrinsics(Intrinsics):
+    """Intrinsics read from a calibration file. A subclass rather than an optional field, so that
+    recipes and records of uncalibrated cameras stay byte-identical."""
+
+    calibration: CalibrationSource
+
+
 def intrinsics_from_config(camera) -> Intrinsics:
     fx = camera.fx if camera.fx is not None else camera.focal_length_mm / camera.sensor_width_mm * camera.width
     fy = camera.fy if camera.fy is not None else fx
     cx = camera.cx if camera.cx is not None else camera.width / 2
     cy = camera.cy if camera.cy is not None else camera.height / 2
-    return Intrinsics(camera.width, camera.height, float(fx), float(fy), float(cx), float(cy))
+    values = (camera.width, camera.height, float(fx), float(fy), float(cx), float(cy))
+    if getattr(camera, "calibration", None) is None:
+        return Intrinsics(*values)
+    from generator.calibration import load_calibration
+
+    # The config's fields were filled from the file when it was validated; the file gives its model.
+    calibration = load_calibration(camera.calibration)
+    return CalibratedIntrinsics(*values, calibration=CalibrationSource(calibration.file, calibration.model))
 
 
 def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -51,6 +51,10 @@ class DatasetConfig(Section):
 
 
 class CameraConfig(Section):
+    calibration: str | None = Field(
+        None, description="a calibration file of your camera (ROS camera_info YAML, or OpenCV FileStorage "
+                          "YAML/XML with camera_matrix, distortion_coefficients, image_width, image_height): it "
+                          "sets width, height, fx, fy, cx, cy; setting one of those to another value is an error")
     width: int = Field(640, ge=8, le=8192, description="image width in pixels")
     height: int = Field(480, ge=8, le=8192, description="image height in pixels")
     fx: float | None = Field(None, gt=0, description="focal length in pixels (default: from focal_length_mm)")
@@ -65,6 +69,29 @@ class CameraConfig(Section):
     look_at_jitter_m: float = Field(0.03, ge=0, description="uniform jitter of the look-at point (x, y, z)")
     clip_start_m: float = Field(0.05, gt=0, description="near clipping distance")
     clip_end_m: float = Field(20.0, gt=0, description="far clipping distance")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_calibration_file(cls, data):
+        # The file's resolution and K are written into the fields, so the resolved config records the
+        # K it rendered with and reloads as it is; a different explicit value is a conflict, never
+        # silently overridden either way.
+        if not isinstance(data, dict) or data.get("calibration") is None:
+            return data
+        if not isinstance(data["calibration"], str):
+            return data  # the field's own type check reports it
+        from generator.calibration import load_calibration
+
+        calibration = load_calibration(data["calibration"])
+        data = dict(data)
+        for key, value in calibration.camera_fields().items():
+            given = data.get(key)
+            if given is not None and not (isinstance(given, (int, float)) and not isinstance(given, bool)
+                                          and math.isclose(given, value, rel_tol=1e-12, abs_tol=1e-12)):
+                raise ConfigError(f"camera.{key} is {given!r} but calibration file {data['calibration']} sets "
+                                  f"{key} {value!r}: remove camera.{key} (the calibration file sets the resolution and K)")
+            data[key] = value
+        return data
 
     @model_validator(mode="after")
     def _elevation_in_cap(self):

@@ -22,6 +22,32 @@ def set_multilayer_exr_output(image_settings) -> None:
     image_settings.exr_codec = "NONE"  # a scratch file read back at once: skip compression
 
 
+def render_to_multilayer_exr(scene, path: str) -> None:
+    """Render the scene's camera and write every pass to the multilayer EXR ``path``.
+
+    Blender 5.0 writes one EXR part per pass, and with a pixel aspect other than 1 (fx != fy) gives
+    the parts different ``pixelAspectRatio`` attributes, which OpenEXR refuses ("Conflicting
+    attributes found for header :: ViewLayer.Depth 'pixelAspectRatio'", so the render fails with
+    "cannot save"). Measured on 5.0.1: rendering without writing, then saving the Render Result with
+    the aspect set back to 1 writes the file, and its Combined, Depth and Object Index pixels equal
+    what 4.5 writes for the same aspect (and, at aspect 1, what 5.0 writes directly). The aspect is
+    only a header attribute there; the projection is already in the pixels. Square pixels keep the
+    direct route, so their renders are unchanged.
+    """
+    render = scene.render
+    scene.render.filepath = path
+    if BLENDER_VERSION < (5, 0, 0) or render.pixel_aspect_x == render.pixel_aspect_y == 1.0:
+        bpy.ops.render.render(write_still=True)
+        return
+    aspect = render.pixel_aspect_x, render.pixel_aspect_y
+    bpy.ops.render.render(write_still=False)
+    try:
+        render.pixel_aspect_x = render.pixel_aspect_y = 1.0
+        bpy.data.images["Render Result"].save_render(path, scene=scene)
+    finally:
+        render.pixel_aspect_x, render.pixel_aspect_y = aspect
+
+
 def read_exr_passes(path: str):
     """(combined RGBA, depth, object index) pixel arrays of a multilayer EXR written by Cycles.
 

@@ -105,10 +105,9 @@ def read_passes(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def render_view(scene, camera_obj, view: View, scratch_dir: str) -> RenderedView:
     place_camera(camera_obj, view)
     path = os.path.join(scratch_dir, f"view_{view.view_id:03d}.exr")
-    scene.render.filepath = path
     start = time.perf_counter()
     with compat.silenced_output():
-        bpy.ops.render.render(write_still=True)
+        compat.render_to_multilayer_exr(scene, path)  # fx != fy needs a detour on Blender 5.0
     seconds = time.perf_counter() - start
     combined, depth, instance_map = read_passes(path)
     os.remove(path)

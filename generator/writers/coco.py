@@ -39,6 +39,9 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
             "T_cam_from_world": rounded(view.T_cam_from_world),
             "width": intr.width,
             "height": intr.height,
+            # only for a camera read from a calibration file, so other records stay as they were
+            **({"calibration": {"file": intr.calibration.file, "model": intr.calibration.model}}
+               if getattr(intr, "calibration", None) is not None else {}),
         },
         "difficulty": labels.difficulty,
         "annotation_ids": ann_ids,
