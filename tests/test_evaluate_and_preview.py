@@ -1,4 +1,4 @@
-"""Evaluation (SPEC 5) and previews on a real generated dataset."""
+"""Evaluation (docs/labels.md, "Evaluation") and previews on a real generated dataset."""
 
 from __future__ import annotations
 
@@ -29,25 +29,27 @@ def gt(dataset):
 @pytest.mark.parametrize("iou_type", ["segm", "bbox"])
 def test_ground_truth_as_predictions_scores_one_everywhere(gt, iou_type):
     result = evaluate(gt, as_predictions(gt["annotations"]), iou_type)
-    assert result["coco"]["AP"] == pytest.approx(1.0)
-    for stats in list(result["per_difficulty"].values()) + list(result["per_layer"].values()):
-        assert stats["AP"] == pytest.approx(1.0)
-    assert result["layout_weighted"]["score"] == pytest.approx(1.0)
-    assert result["weighted_coco_ap"] == pytest.approx(1.0)
+    # every printed figure is exactly 1 (a subset without ground truth would be -1, absent)
+    for stats in [result["coco"], *result["per_difficulty"].values(), *result["per_layer"].values()]:
+        assert (stats["AP"], stats["AP50"], stats["AR100"]) == (1.0, 1.0, 1.0)
+    assert result["layout_weighted"]["score"] == 1.0
+    assert result["weighted_ap_normalised"] == 1.0
+    # MetaGraspNet's weighted AP is capped by the occlusion; perfect predictions reach the cap
+    assert result["weighted_ap_metagraspnet"] == result["weighted_ap_metagraspnet_ceiling"] <= 1.0
 
 
 def test_missing_top_layer_predictions_lower_the_layout_score_by_the_expected_amount(gt):
     kept = [a for a in gt["annotations"] if a["layer"] != 0]
     result = evaluate(gt, as_predictions(kept), "segm")
-    # expected: per view, top objects score 0 and secondary ones 1, weighted by 1 - occlusion
+    # expected: per view, top objects score 0, secondary and interlocked ones 1, weighted by 1 - p
     per_view = []
     for image in gt["images"]:
-        scored = [a for a in gt["annotations"] if a["image_id"] == image["id"] and a["layer"] in (0, 1)]
+        scored = [a for a in gt["annotations"] if a["image_id"] == image["id"] and a["layer"] in (0, 1, 2)]
         if scored:
             weights = np.array([1 - a["occlusion"] for a in scored])
-            hits = np.array([a["layer"] == 1 for a in scored], float)
+            hits = np.array([a["layer"] != 0 for a in scored], float)
             per_view.append((weights * hits).sum() / weights.sum())
-    assert result["layout_weighted"]["score"] == pytest.approx(float(np.mean(per_view)))
+    assert result["layout_weighted"]["score"] == pytest.approx(float(np.mean(per_view)), abs=1e-6)
     assert result["layout_weighted"]["score"] < 1.0
     assert result["per_layer"]["0"]["AP"] == 0.0
 
@@ -79,7 +81,7 @@ def test_evaluate_and_preview_commands(dataset, tmp_path, gt):
                              "--pred", str(pred), "--out", str(out)], cwd=REPO, capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr
-    assert "layout-weighted score 1.0000" in result.stdout
+    assert "layout-weighted score   1.000" in result.stdout
     assert read_json(out)["coco"]["AP"] == pytest.approx(1.0)
 
     bad = tmp_path / "bad.json"

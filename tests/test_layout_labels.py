@@ -1,4 +1,5 @@
-"""Layout labels on hand-built masks with known answers (SPEC 3-4)."""
+"""Layout labels on hand-built masks with known answers (docs/labels.md, "Occlusion graph" to
+"Difficulty")."""
 
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ def test_occlusion_edges_matrix_and_percentage_from_masks():
     v_b = u_b & ~v_a
     depth_a = np.where(rect(shape, 5, 15, 10, 18), 0.95, np.inf)
     depth_b = np.where(u_b, 1.0, np.inf)
-    edges = layout.occlusion_edges([v_a, v_b], [v_a, u_b], [depth_a, depth_b], min_pixels=5)
+    seen = np.where(v_a, 0.95, np.where(v_b, 1.0, 0.0))
+    edges = layout.occlusion_edges([v_a, v_b], [v_a, u_b], [depth_a, depth_b], seen, min_pixels=5)
     assert len(edges) == 1
     edge = edges[0]
     assert (edge.occluder, edge.occluded, edge.pixels) == (0, 1, 50)
@@ -54,12 +56,30 @@ def test_occlusion_edges_matrix_and_percentage_from_masks():
     assert matrix.tolist() == [[0, 1], [-1, 0]]
     assert np.array_equal(matrix, -matrix.T)
     # below the pixel threshold there is no edge
-    assert layout.occlusion_edges([v_a, v_b], [v_a, u_b], [depth_a, depth_b], min_pixels=51) == []
+    assert layout.occlusion_edges([v_a, v_b], [v_a, u_b], [depth_a, depth_b], seen, min_pixels=51) == []
+
+
+def test_depth_difference_is_finite_where_the_occluders_own_raster_misses():
+    # the render gave a's silhouette pixels (half of the shared ones) to a, but a's raster, which
+    # samples pixel centres, misses them: its own depth is inf there
+    shape = (20, 20)
+    u_b = rect(shape, 5, 15, 5, 15)
+    v_a = rect(shape, 5, 15, 10, 14)
+    depth_a = np.where(rect(shape, 5, 15, 12, 14), 0.95, np.inf)
+    depth_b = np.where(u_b, 1.0, np.inf)
+    seen = np.where(v_a, 0.95, 1.0)
+    [edge] = layout.occlusion_edges([v_a, u_b & ~v_a], [v_a, u_b], [depth_a, depth_b], seen, min_pixels=5)
+    assert edge.pixels == 40 and edge.depth_diff == pytest.approx(0.05)
 
 
 def test_interlocked_matrix_sign_follows_the_larger_pixel_count():
-    edges = [OcclusionEdge(0, 1, 30, 0.01), OcclusionEdge(1, 0, 12, 0.01)]
+    # the higher index covers more: the count rule, not the index, decides
+    edges = [OcclusionEdge(0, 1, 12, 0.01), OcclusionEdge(1, 0, 30, 0.01)]
+    assert layout.relation_matrix(2, edges).tolist() == [[0, -1], [1, 0]]
+    # equal counts: the lower index covers the other
+    edges = [OcclusionEdge(0, 1, 20, 0.01), OcclusionEdge(1, 0, 20, 0.01)]
     assert layout.relation_matrix(2, edges).tolist() == [[0, 1], [-1, 0]]
+    assert layout.relation_matrix(2, edges[::-1]).tolist() == [[0, 1], [-1, 0]]
 
 
 def test_cross_cut_object_is_incomplete():
@@ -71,6 +91,9 @@ def test_cross_cut_object_is_incomplete():
     speck = cut.copy()
     speck[0, 0] = True  # a one-pixel fragment does not count
     assert layout.fragments(speck, 10, 0.05) == 2
+    # pieces under the thresholds: the largest still counts, a visible object has a fragment
+    assert layout.fragments(cut, 1000, 0.05) == 1
+    assert layout.fragments(np.zeros(shape, bool), 10, 0.05) == 0
 
 
 @pytest.mark.parametrize("layers, occ, complete, cats, level", [
@@ -83,6 +106,18 @@ def test_cross_cut_object_is_incomplete():
 ])
 def test_difficulty_levels(layers, occ, complete, cats, level):
     assert layout.difficulty(layers, occ, complete, cats) == level
+
+
+def test_difficulty_of_an_empty_view_is_its_own_value():
+    assert layout.difficulty([], [], [], []) == layout.DIFFICULTY_EMPTY == 0
+
+
+def test_level1_layer_limit():
+    # a secondary object is level 1 with the default limit (layers 0-1), level 2 with limit 1
+    args = ([0, 1], [0.0, 0.0], [True, True], [1, 2])
+    assert layout.difficulty(*args, level1_layer_limit=2) == 1
+    assert layout.difficulty(*args, level1_layer_limit=1) == 2
+    assert layout.difficulty([0, 2], [0.0, 0.0], [True, True], [1, 2], level1_layer_limit=3) == 1
 
 
 def test_gravity_layout_of_a_stack_reads_top_to_bottom():

@@ -65,3 +65,18 @@ def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
     coco = read_json(tmp_path / "ds" / "annotations.json")
     assert removed.isdisjoint({a["instance_id"] for a in coco["annotations"]})
     assert yaml.safe_load((tmp_path / "ds" / "config.yaml").read_text())["objects"]["waves"] == 2
+
+
+def test_json_files_are_strict_json(tmp_path):
+    import json
+
+    import pytest
+
+    from generator.writers.atomic import write_json
+
+    for bad in (float("inf"), float("-inf"), float("nan")):
+        with pytest.raises(ValueError):
+            write_json(tmp_path / "bad.json", {"depth_diff": bad})
+    assert not list(tmp_path.iterdir())  # nothing is left behind, not even a temp file
+    write_json(tmp_path / "good.json", {"b": [1.5, -1], "a": 0})
+    assert (tmp_path / "good.json").read_text() == '{"a":0,"b":[1.5,-1]}\n'

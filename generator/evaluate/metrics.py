@@ -1,10 +1,13 @@
-"""Metrics of SPEC 5 on top of pycocotools.
+"""Detection metrics on top of pycocotools (docs/labels.md, "Evaluation").
 
 - plain COCO AP/AR (pycocotools), overall, per difficulty level and per layer (the other layers'
   ground truths are marked crowd, i.e. ignored: detecting them is neither a hit nor a false alarm);
-- the layout-weighted score: per view, sum of w_i v_i over top and secondary objects divided by
-  sum of w_i, w_i = 1 - occlusion, v_i = IoU of the greedily matched prediction (0 if none);
-- weighted COCO AP: true positives count (1 - occlusion) and layer-3 ground truths are ignored.
+- the layout-weighted score: per view, sum of w_i v_i over layers 0-2 divided by sum of w_i,
+  w_i = 1 - occlusion, v_i = IoU of the greedily matched prediction (0 if none);
+- weighted COCO AP: true positives count (1 - occlusion) and layer-3 ground truths are ignored;
+  MetaGraspNet's recall divides by the count of ground truths, the normalised one by their weights.
+
+A figure over an empty subset is ABSENT (-1, pycocotools' convention), never a score.
 """
 
 from __future__ import annotations
@@ -19,6 +22,9 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 MATCH_IOU = 0.5
+ABSENT = -1.0  # pycocotools' value for a figure with no ground truth to score
+DIGITS = 6  # figures are rounded, so that a perfect score reads 1.0 and not 0.9999999999999998
+SCORED_LAYERS = (0, 1, 2)  # MetaGraspNet's combined score counts top, secondary and interlock
 STAT_NAMES = ["AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large",
               "AR1", "AR10", "AR100", "AR_small", "AR_medium", "AR_large"]
 
@@ -53,17 +59,27 @@ def check_predictions(gt: COCO, predictions, iou_type: str) -> None:
             raise EvaluationError(f"prediction {k}: unknown category_id {p['category_id']}")
 
 
-def _coco_stats(gt: COCO, predictions: list, iou_type: str, image_ids=None) -> dict:
-    if not predictions:
-        return {name: 0.0 for name in STAT_NAMES}
+def _results(gt: COCO, predictions: list) -> COCO:
+    """The predictions as a COCO object; pycocotools' loadRes cannot take an empty list."""
+    if predictions:
+        return gt.loadRes(copy.deepcopy(predictions))
     with _quiet():
-        evaluator = COCOeval(gt, gt.loadRes(copy.deepcopy(predictions)), iou_type)
+        empty = COCO()
+        empty.dataset = {"images": gt.dataset["images"], "categories": gt.dataset["categories"], "annotations": []}
+        empty.createIndex()
+    return empty
+
+
+def _coco_stats(gt: COCO, predictions: list, iou_type: str, image_ids=None) -> dict:
+    with _quiet():
+        evaluator = COCOeval(gt, _results(gt, predictions), iou_type)
         if image_ids is not None:
             evaluator.params.imgIds = sorted(image_ids)
         evaluator.evaluate()
         evaluator.accumulate()
         evaluator.summarize()
-    return {name: max(0.0, float(v)) for name, v in zip(STAT_NAMES, evaluator.stats)}
+    # pycocotools gives -1 (ABSENT) where a subset has no ground truth.
+    return {name: round(float(v), DIGITS) if v >= 0 else ABSENT for name, v in zip(STAT_NAMES, evaluator.stats)}
 
 
 def _with_ignored(dataset: dict, ignore) -> COCO:
@@ -83,7 +99,7 @@ def _iou_matrix(dts: list, gts: list, iou_type: str) -> np.ndarray:
 
 
 def layout_weighted_score(dataset: dict, predictions: list, iou_type: str) -> dict:
-    """Mean over views with top/secondary objects of V_S (SPEC 5); never NaN."""
+    """Mean of V_S over the views with objects in layers 0-2; ABSENT when there is none."""
     gts_by_image, dts_by_image = {}, {}
     for ann in dataset["annotations"]:
         gts_by_image.setdefault(ann["image_id"], []).append(ann)
@@ -92,7 +108,7 @@ def layout_weighted_score(dataset: dict, predictions: list, iou_type: str) -> di
     view_scores = {}
     for image in dataset["images"]:
         gts = gts_by_image.get(image["id"], [])
-        scored = [g for g in gts if g["layer"] in (0, 1)]
+        scored = [j for j, g in enumerate(gts) if g["layer"] in SCORED_LAYERS]
         if not scored:
             continue
         dts = sorted(dts_by_image.get(image["id"], []), key=lambda d: -d["score"])
@@ -104,22 +120,27 @@ def layout_weighted_score(dataset: dict, predictions: list, iou_type: str) -> di
             if candidates:
                 iou, j = max(candidates)
                 matched[j] = float(iou)
-        weights = np.array([1.0 - g["occlusion"] for g in scored])
-        values = np.array([matched.get(j, 0.0) for j, g in enumerate(gts) if g["layer"] in (0, 1)])
-        total = weights.sum()
-        view_scores[image["id"]] = float((weights * values).sum() / total) if total > 0 else float(values.mean())
-    score = float(np.mean(list(view_scores.values()))) if view_scores else 0.0
+        # An annotated object has a visible pixel, so p < 1 and every weight is positive.
+        weights = np.array([1.0 - gts[j]["occlusion"] for j in scored])
+        values = np.array([matched.get(j, 0.0) for j in scored])
+        view_scores[image["id"]] = float((weights * values).sum() / weights.sum())
+    score = round(float(np.mean(list(view_scores.values()))), DIGITS) if view_scores else ABSENT
     return {"score": score, "views": len(view_scores)}
 
 
-def weighted_ap(dataset: dict, predictions: list, iou_type: str) -> float:
-    """COCO-style AP (IoU 0.50:0.95, 101 recall points) where a hit on ground truth i counts 1 - p_i."""
-    if not predictions:
-        return 0.0
+def weighted_ap(dataset: dict, predictions: list, iou_type: str, recall_over: str = "count") -> float:
+    """COCO-style AP (IoU 0.50:0.95, 101 recall points) where a hit on ground truth i counts 1 - p_i
+    and layer-3 ground truths are ignored.
+
+    ``recall_over="count"`` divides the weighted hits by the number of ground truths
+    (MetaGraspNet's evaluator: perfect predictions score below 1 once anything is occluded);
+    ``"weights"`` divides by the sum of their weights (perfect predictions score 1).
+    ABSENT when no category has a ground truth to score.
+    """
     gt = _with_ignored(dataset, lambda a: a["layer"] == 3)
     occlusion = {a["id"]: a["occlusion"] for a in dataset["annotations"]}
     with _quiet():
-        evaluator = COCOeval(gt, gt.loadRes(copy.deepcopy(predictions)), iou_type)
+        evaluator = COCOeval(gt, _results(gt, predictions), iou_type)
         evaluator.params.areaRng = [evaluator.params.areaRng[0]]
         evaluator.params.areaRngLbl = ["all"]
         evaluator.evaluate()
@@ -130,10 +151,10 @@ def weighted_ap(dataset: dict, predictions: list, iou_type: str) -> float:
         per_category = []
         for cat in params.catIds:
             records = [e for e in evaluator.evalImgs if e is not None and e["category_id"] == cat]
-            gt_weight = sum(1.0 - occlusion[g] for e in records
-                            for g, ignored in zip(e["gtIds"], e["gtIgnore"]) if not ignored)
-            if gt_weight <= 0:
+            scored = [g for e in records for g, ignored in zip(e["gtIds"], e["gtIgnore"]) if not ignored]
+            if not scored:
                 continue
+            denominator = len(scored) if recall_over == "count" else sum(1.0 - occlusion[g] for g in scored)
             scores, gains, false = [], [], []
             for e in records:
                 for d, score in enumerate(e["dtScores"]):
@@ -146,7 +167,7 @@ def weighted_ap(dataset: dict, predictions: list, iou_type: str) -> float:
             order = np.argsort(-np.asarray(scores), kind="mergesort")
             tp = np.cumsum(np.asarray(gains)[order]) if scores else np.zeros(0)
             fp = np.cumsum(np.asarray(false)[order]) if scores else np.zeros(0)
-            recall = tp / gt_weight
+            recall = tp / denominator
             precision = np.divide(tp, tp + fp, out=np.zeros_like(tp), where=(tp + fp) > 0)
             precision = np.maximum.accumulate(precision[::-1])[::-1] if len(precision) else precision
             sampled = [precision[np.searchsorted(recall, r, side="left")] if np.searchsorted(recall, r, side="left")
@@ -154,7 +175,7 @@ def weighted_ap(dataset: dict, predictions: list, iou_type: str) -> float:
             per_category.append(float(np.mean(sampled)))
         if per_category:
             per_threshold.append(float(np.mean(per_category)))
-    return float(np.mean(per_threshold)) if per_threshold else 0.0
+    return round(float(np.mean(per_threshold)), DIGITS) if per_threshold else ABSENT
 
 
 def evaluate(dataset: dict, predictions: list, iou_type: str = "segm") -> dict:
@@ -177,20 +198,34 @@ def evaluate(dataset: dict, predictions: list, iou_type: str = "segm") -> dict:
         result["per_layer"][str(layer)] = {"objects": sum(a["layer"] == layer for a in dataset["annotations"]),
                                            **stats}
     result["layout_weighted"] = layout_weighted_score(dataset, predictions, iou_type)
-    result["weighted_coco_ap"] = weighted_ap(dataset, predictions, iou_type)
+    result["weighted_ap_metagraspnet"] = weighted_ap(dataset, predictions, iou_type, "count")
+    # What perfect predictions score on MetaGraspNet's definition, to read that figure against.
+    result["weighted_ap_metagraspnet_ceiling"] = weighted_ap(dataset, _perfect(dataset, iou_type), iou_type, "count")
+    result["weighted_ap_normalised"] = weighted_ap(dataset, predictions, iou_type, "weights")
     return result
 
 
+def _perfect(dataset: dict, iou_type: str) -> list:
+    field = "segmentation" if iou_type == "segm" else "bbox"
+    return [{"image_id": a["image_id"], "category_id": a["category_id"], field: a[field], "score": 1.0}
+            for a in dataset["annotations"]]
+
+
+def _figure(value: float) -> str:
+    return "       -" if value == ABSENT else f"{value:>8.3f}"
+
+
 def format_table(result: dict) -> str:
-    lines = [f"{'split':<16}{'n':>7}{'AP':>8}{'AP50':>8}{'AR100':>8}"]
-    coco = result["coco"]
-    lines.append(f"{'all':<16}{result['predictions']:>7}{coco['AP']:>8.3f}{coco['AP50']:>8.3f}{coco['AR100']:>8.3f}")
-    for level, stats in result["per_difficulty"].items():
-        lines.append(f"{'difficulty ' + level:<16}{stats['images']:>7}{stats['AP']:>8.3f}{stats['AP50']:>8.3f}"
-                     f"{stats['AR100']:>8.3f}")
-    for layer, stats in result["per_layer"].items():
-        lines.append(f"{'layer ' + layer:<16}{stats['objects']:>7}{stats['AP']:>8.3f}{stats['AP50']:>8.3f}"
-                     f"{stats['AR100']:>8.3f}")
-    lines.append(f"layout-weighted score {result['layout_weighted']['score']:.4f} over "
-                 f"{result['layout_weighted']['views']} views; weighted COCO AP {result['weighted_coco_ap']:.4f}")
+    """The printed summary; "-" marks a figure with nothing to score."""
+    def row(name: str, n: int, stats: dict) -> str:
+        return f"{name:<16}{n:>7}" + "".join(_figure(stats[k]) for k in ("AP", "AP50", "AR100"))
+
+    lines = [f"{'split':<16}{'n':>7}{'AP':>8}{'AP50':>8}{'AR100':>8}", row("all", result["predictions"], result["coco"])]
+    lines += [row(f"difficulty {level}", stats["images"], stats) for level, stats in result["per_difficulty"].items()]
+    lines += [row(f"layer {layer}", stats["objects"], stats) for layer, stats in result["per_layer"].items()]
+    layout_score = result["layout_weighted"]
+    lines.append(f"layout-weighted score{_figure(layout_score['score'])} over {layout_score['views']} views")
+    lines.append(f"weighted AP, normalised{_figure(result['weighted_ap_normalised'])}")
+    lines.append(f"weighted AP, MetaGraspNet{_figure(result['weighted_ap_metagraspnet'])} "
+                 f"(perfect predictions:{_figure(result['weighted_ap_metagraspnet_ceiling']).strip():>6})")
     return "\n".join(lines)

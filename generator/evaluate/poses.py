@@ -1,14 +1,13 @@
-"""Keypoint OKS AP (pycocotools, per-class sigmas) and 6D pose ADD / ADD-S accuracy (SPEC 6)."""
+"""Keypoint OKS AP (pycocotools, per-class sigmas) and 6D pose ADD / ADD-S accuracy
+(docs/labels.md, "Keypoints" and "Evaluation")."""
 
 from __future__ import annotations
-
-import copy
 
 import numpy as np
 from pycocotools.cocoeval import COCOeval
 from scipy.spatial import cKDTree
 
-from generator.evaluate.metrics import EvaluationError, _quiet, load_ground_truth
+from generator.evaluate.metrics import ABSENT, EvaluationError, _quiet, _results, load_ground_truth
 
 DEFAULT_KEYPOINT_SIGMA = 0.05  # per keypoint; COCO's 17 person sigmas do not apply to objects
 ADD_THRESHOLDS = [round(0.01 * k, 2) for k in range(1, 21)]  # fractions of the object diameter
@@ -28,26 +27,27 @@ def keypoint_sigmas(dataset: dict, overrides: dict | None = None) -> dict[int, n
 
 
 def keypoint_ap(dataset: dict, predictions: list, sigmas: dict[int, np.ndarray]) -> dict:
-    """OKS AP per category (each has its own keypoint count and sigmas) and their mean."""
+    """OKS AP per category (each has its own keypoint count and sigmas) and their mean.
+
+    Only categories with a ground truth showing a keypoint are scored (pycocotools ignores the
+    others); the mean is ABSENT when there is none.
+    """
     gt = load_ground_truth(dataset)
     per_category = {}
     for category in dataset["categories"]:
         cat = category["id"]
-        if not sigmas[cat].size or not gt.getAnnIds(catIds=[cat]):
+        if not sigmas[cat].size or not any(a["num_keypoints"] > 0 for a in gt.loadAnns(gt.getAnnIds(catIds=[cat]))):
             continue
         mine = [p for p in predictions if p["category_id"] == cat]
-        if not mine:
-            per_category[category["name"]] = 0.0
-            continue
         with _quiet():
-            evaluator = COCOeval(gt, gt.loadRes(copy.deepcopy(mine)), "keypoints")
+            evaluator = COCOeval(gt, _results(gt, mine), "keypoints")
             evaluator.params.catIds = [cat]
             evaluator.params.kpt_oks_sigmas = sigmas[cat]
             evaluator.evaluate()
             evaluator.accumulate()
             evaluator.summarize()
-        per_category[category["name"]] = max(0.0, float(evaluator.stats[0]))
-    mean = float(np.mean(list(per_category.values()))) if per_category else 0.0
+        per_category[category["name"]] = float(evaluator.stats[0])
+    mean = float(np.mean(list(per_category.values()))) if per_category else ABSENT
     return {"AP": mean, "per_category": per_category}
 
 
@@ -107,4 +107,4 @@ def pose_accuracy(dataset: dict, predictions: list, model_points: dict[int, np.n
 
 
 def _share_below(ratios: np.ndarray, threshold: float) -> float:
-    return float((ratios < threshold).mean()) if len(ratios) else 0.0
+    return float((ratios < threshold).mean()) if len(ratios) else ABSENT

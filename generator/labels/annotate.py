@@ -1,4 +1,9 @@
-"""All labels of one view from its instance map and the masks of objects alone."""
+"""All labels of one view from its instance map and the masks of objects alone.
+
+The occlusion graph and the layers are computed over every object seen in the view, annotated or
+not (an object under ``min_visible_pixels`` still lies on top of others); the relation matrix, the
+image's edge list and the difficulty cover the annotated objects (docs/labels.md, "Occlusion graph").
+"""
 
 from __future__ import annotations
 
@@ -42,23 +47,46 @@ class ObjectLabels:
 
 
 @dataclass(frozen=True)
+class ViewGraph:
+    """The occlusion graph over every object with a visible pixel, annotated or not."""
+
+    instance_ids: list[int]  # by increasing instance_id
+    occlusion: list[float]
+    layers: list[int]
+    edges: list[layout.OcclusionEdge]  # indices into instance_ids
+
+
+@dataclass(frozen=True)
 class ViewLabels:
     objects: list[ObjectLabels]  # annotated objects, by increasing instance_id
-    edges: list[layout.OcclusionEdge]  # indices into objects
+    edges: list[layout.OcclusionEdge]  # between annotated objects, indices into objects
     relation_matrix: np.ndarray
     difficulty: int
+    graph: ViewGraph
 
 
 def label_view(instance_map: np.ndarray, depth: np.ndarray, masks: dict[int, ObjectMasks],
                objects: dict[int, SceneObject], K: np.ndarray, T_cam_from_world: np.ndarray,
                min_visible_pixels: int, cfg: LabelsConfig) -> ViewLabels:
+    """Labels of one view; ``masks`` holds every object of the scene (the graph needs the hidden ones)."""
     visible = visible_instances(instance_map, min_visible_pixels)
-    chosen = [masks[v.instance_id] for v in visible]
-    edges = layout.occlusion_edges([m.visible for m in chosen], [m.unoccluded for m in chosen],
-                                   [m.alone_depth for m in chosen], cfg.relation_min_pixels)
-    layer_of = layout.layers(len(chosen), edges)
+    seen = [i for i in sorted(masks) if masks[i].visible.any()]
+    nodes = [masks[i] for i in seen]
+    graph_edges = layout.occlusion_edges([m.visible for m in nodes], [m.unoccluded for m in nodes],
+                                         [m.alone_depth for m in nodes], depth, cfg.relation_min_pixels)
+    graph_layers = layout.layers(len(nodes), graph_edges)
+    graph = ViewGraph(seen, [round(layout.occlusion(m.visible, m.unoccluded), 6) for m in nodes], graph_layers,
+                      graph_edges)
+    # The annotated objects as a sub-list of the graph's nodes, and the edges between them.
+    node_of = {instance_id: k for k, instance_id in enumerate(seen)}
+    chosen_nodes = [node_of[v.instance_id] for v in visible]
+    index_of = {node: k for k, node in enumerate(chosen_nodes)}
+    edges = [layout.OcclusionEdge(index_of[e.occluder], index_of[e.occluded], e.pixels, e.depth_diff)
+             for e in graph_edges if e.occluder in index_of and e.occluded in index_of]
+    layer_of = [graph_layers[node] for node in chosen_nodes]
     labelled = []
-    for v, m, layer in zip(visible, chosen, layer_of):
+    for v, node, layer in zip(visible, chosen_nodes, layer_of):
+        m = nodes[node]
         pieces = layout.fragments(m.visible, cfg.fragment_min_pixels, cfg.fragment_min_fraction)
         obj = objects[v.instance_id]
         T_world_from_object = obj.T_world_from_object
@@ -68,7 +96,7 @@ def label_view(instance_map: np.ndarray, depth: np.ndarray, masks: dict[int, Obj
                                             v.instance_id, cfg.keypoint_depth_tol_m)
         labelled.append(ObjectLabels(
             visible=v, amodal_rle=encode_rle(m.amodal), amodal_bbox=coco_bbox(m.amodal),
-            occlusion=round(layout.occlusion(m.visible, m.unoccluded), 6),
+            occlusion=graph.occlusion[node],
             visib_fract=round(float(m.visible.sum() / m.amodal.sum()), 6),
             layer=layer, complete=pieces <= 1, num_fragments=pieces, truncated=m.truncated,
             keypoints=triplets, num_keypoints=count, pose=pose_record(T_cam_from_world, T_world_from_object),
@@ -76,4 +104,4 @@ def label_view(instance_map: np.ndarray, depth: np.ndarray, masks: dict[int, Obj
         ))
     level = layout.difficulty(layer_of, [o.occlusion for o in labelled], [o.complete for o in labelled],
                               [objects[v.instance_id].category_id for v in visible], cfg.level1_layer_limit)
-    return ViewLabels(labelled, edges, layout.relation_matrix(len(chosen), edges), level)
+    return ViewLabels(labelled, edges, layout.relation_matrix(len(labelled), edges), level, graph)

@@ -1,5 +1,6 @@
-"""Gravity layout (SPEC 3): the occlusion graph seen along gravity, so the pick order does not
-depend on the viewpoint. An orthographic view looks down -Z over the bin's rim footprint."""
+"""Gravity layout (docs/labels.md, "Gravity layout"): the occlusion graph seen along gravity, so the
+pick order does not depend on the viewpoint. An orthographic view looks down -Z over the bin's rim
+footprint."""
 
 from __future__ import annotations
 
@@ -32,16 +33,19 @@ def gravity_layout(meshes: dict[int, object], half_x: float, half_y: float, cfg:
     # Camera frame looking down: x = world x, y = -world y (image rows grow towards -y), depth = -z.
     flip = np.diag([1.0, -1.0, -1.0])
     ids = sorted(meshes)
+    if not ids:  # every object left the bin
+        return GravityLayout([], [], [], [])
     alone = [rasterize_depth(meshes[i].vertices @ flip.T, meshes[i].faces, K, width, height, orthographic=True)
              for i in ids]
     stack = np.stack(alone)
     nearest = np.argmin(stack, axis=0)
-    seen = np.isfinite(stack.min(axis=0))
+    seen_depth = stack.min(axis=0)
+    seen = np.isfinite(seen_depth)
     visible = [(nearest == k) & seen for k in range(len(ids))]
     footprints = [np.isfinite(d) for d in alone]
     keep = [k for k in range(len(ids)) if footprints[k].any()]
     visible, footprints, alone = [visible[k] for k in keep], [footprints[k] for k in keep], [alone[k] for k in keep]
-    edges = layout.occlusion_edges(visible, footprints, alone, cfg.relation_min_pixels)
+    edges = layout.occlusion_edges(visible, footprints, alone, seen_depth, cfg.relation_min_pixels)
     return GravityLayout(
         instance_ids=[ids[k] for k in keep],
         occlusion=[round(layout.occlusion(v, u), 6) for v, u in zip(visible, footprints)],

@@ -1,8 +1,10 @@
-"""Layout labels from per-object masks (SPEC 3-4): occlusion, edges, relation matrix, layers,
-completeness, class uniqueness and the difficulty level. Pure numpy on boolean masks.
+"""Layout labels from per-object masks (docs/labels.md, "Occlusion graph", "Layers",
+"Completeness", "Difficulty"): occlusion, edges, relation matrix, layers, completeness and the
+difficulty level. Pure numpy on boolean masks.
 
 Inputs per object i (same image): visible mask V_i, unoccluded-by-objects mask U_i and a depth
-map of object i alone (planar z, inf where it does not project). Masks are (H, W) bool.
+map of object i alone (planar z, inf where it does not project), plus the depth actually seen in
+the view. Masks are (H, W) bool.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 from generator.labels.instances import mask_extent
 
 LAYER_TOP, LAYER_SECONDARY, LAYER_INTERLOCK, LAYER_OTHERS = 0, 1, 2, 3
+DIFFICULTY_EMPTY = 0  # a view with no annotated object: not "easy", just nothing to pick
 
 
 @dataclass(frozen=True)
@@ -33,8 +36,13 @@ def occlusion(visible: np.ndarray, unoccluded: np.ndarray) -> float:
 
 
 def occlusion_edges(visible: list[np.ndarray], unoccluded: list[np.ndarray], alone_depth: list[np.ndarray],
-                    min_pixels: int) -> list[OcclusionEdge]:
-    """a -> b when at least ``min_pixels`` pixels of U_b are seen as a (U_b and V_a)."""
+                    seen_depth: np.ndarray, min_pixels: int) -> list[OcclusionEdge]:
+    """a -> b when at least ``min_pixels`` pixels of U_b are seen as a (U_b and V_a).
+
+    The depth difference compares b alone with the depth seen there, which is a's surface: the
+    shared pixels lie in U_b outside V_b, so b's own raster covers them, while a's raster can miss a
+    silhouette pixel that the (jittered) render gave to a.
+    """
     boxes_u = [mask_extent(m) for m in unoccluded]
     boxes_v = [mask_extent(m) for m in visible]
     edges = []
@@ -47,7 +55,7 @@ def occlusion_edges(visible: list[np.ndarray], unoccluded: list[np.ndarray], alo
             shared[window] = u_b[window] & v_a[window]
             count = int(shared.sum())
             if count >= min_pixels:
-                diff = np.median(alone_depth[b][shared] - alone_depth[a][shared])
+                diff = np.median(alone_depth[b][shared] - seen_depth[shared])
                 edges.append(OcclusionEdge(a, b, count, float(diff)))
     return edges
 
@@ -71,7 +79,12 @@ def relation_matrix(n: int, edges: list[OcclusionEdge]) -> np.ndarray:
 
 
 def layers(n: int, edges: list[OcclusionEdge]) -> list[int]:
-    """Layer per object from the occlusion graph (parent = occluder), SPEC 3."""
+    """Layer per object from the occlusion graph (parent = occluder).
+
+    Top: no parent. Secondary: one parent that is top, or one parent inside the object's own cycle
+    when nothing outside the cycle covers it. Interlock: in such an uncovered cycle with two or
+    more parents. Others: the rest, e.g. a -> b, b <-> c gives b and c "others": a must go first.
+    """
     graph = nx.DiGraph()
     graph.add_nodes_from(range(n))
     graph.add_edges_from((e.occluder, e.occluded) for e in edges)
@@ -98,16 +111,24 @@ def layers(n: int, edges: list[OcclusionEdge]) -> list[int]:
 
 
 def fragments(visible: np.ndarray, min_pixels: int, min_fraction: float) -> int:
-    """Number of 8-connected pieces of the visible mask that are large enough to count."""
+    """Number of 8-connected pieces of the visible mask that are large enough to count.
+
+    The largest piece always counts, so a visible object has at least one fragment even when
+    every piece is under the thresholds.
+    """
     count, _, stats, _ = cv2.connectedComponentsWithStats(visible.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return 0
     total = int(visible.sum())
     areas = stats[1:count, cv2.CC_STAT_AREA]
-    return int(np.sum((areas >= min_pixels) & (areas >= min_fraction * total)))
+    return max(1, int(np.sum((areas >= min_pixels) & (areas >= min_fraction * total))))
 
 
 def difficulty(layer_of: list[int], occlusion_of: list[float], complete: list[bool], categories: list[int],
                level1_layer_limit: int = 2) -> int:
-    """The first row of the SPEC 4 table that the view matches."""
+    """The first row of the difficulty table that the view's annotated objects match; 0 for none."""
+    if not layer_of:
+        return DIFFICULTY_EMPTY
     unique = len(set(categories)) == len(categories)
     all_complete = all(complete)
     if unique and all_complete and all(layer < level1_layer_limit for layer in layer_of) and \

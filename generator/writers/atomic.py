@@ -38,8 +38,10 @@ def write_bytes(path: Path, data: bytes) -> None:
 
 
 def write_json(path: Path, data) -> None:
-    """Deterministic JSON: sorted keys, fixed separators, newline at the end."""
-    write_bytes(path, (json.dumps(data, sort_keys=True, separators=(",", ":")) + "\n").encode("utf-8"))
+    """Deterministic, strict JSON: sorted keys, fixed separators, newline at the end. NaN and
+    infinity are refused (ValueError): they are not JSON, and no label may hold them."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    write_bytes(path, (text + "\n").encode("utf-8"))
 
 
 def write_text(path: Path, text: str) -> None:

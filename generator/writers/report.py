@@ -58,7 +58,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     _bar(out / "objects_per_class.png", classes, [objects_per_class[c] for c in classes],
          "Objects per class (kept in the bin)", "objects")
     levels = Counter(im.get("difficulty") for im in images)
-    _bar(out / "difficulty.png", [str(k) for k in range(1, 6)], [levels.get(k, 0) for k in range(1, 6)],
+    _bar(out / "difficulty.png", ["0 (empty)"] + [str(k) for k in range(1, 6)], [levels.get(k, 0) for k in range(6)],
          "Views per difficulty level", "views")
     _histogram(out / "occlusion.png", [a["occlusion"] for a in annotations], [i / 20 for i in range(21)],
                "Occlusion of annotated objects", "occlusion p = 1 - |V|/|U|")
