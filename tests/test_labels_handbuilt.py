@@ -309,3 +309,41 @@ def test_weighted_ap_with_an_iou_below_one(stacked):
     # MetaGraspNet: recall reaches 0.75 (one hit worth 1 - 0.25), 76 of 101 recall points
     reached = int((np.linspace(0, 1, 101) <= 0.75).sum())
     assert result["weighted_ap_metagraspnet"] == pytest.approx(hits / 10 * reached / 101, abs=1e-6)
+
+
+# --- authored bins: what the scene hides is not occlusion by objects ----------------------------
+
+def hand_render(object_cols: tuple[int, int], front_cols: tuple[int, int]):
+    """Object 1 (rows 20-59, columns 20-59, 1.0 m) seen in ``object_cols``; a scene part at 0.9 m
+    in front of it over rows 10-69, ``front_cols``; the floor at 1.5 m elsewhere."""
+    instance = np.zeros((H, W), np.uint16)
+    depth = np.full((H, W), 1.5, np.float32)
+    instance[20:60, object_cols[0]:object_cols[1]] = 1
+    depth[20:60, 20:60] = 1.0
+    depth[10:70, front_cols[0]:front_cols[1]] = 0.9
+    return instance, depth
+
+
+def test_a_single_sided_bin_wall_facing_away_still_hides_the_object():
+    # an authored tray's wall is one quad whose normal points away from the camera (inward)
+    corners = [(20, 10), (40, 10), (40, 70), (20, 70)]
+    wall = trimesh.Trimesh([((u - C) * 0.9 / F, (v - C) * 0.9 / F, 0.9) for u, v in corners],
+                           [[0, 1, 2], [0, 2, 3]], process=False)
+    assert wall.face_normals[0][2] > 0  # facing away from the camera at the origin
+    instance, depth = hand_render((40, 60), (20, 40))
+    masks = view_masks(instance, {1: rect(20, 60, 20, 60, 1.0)}, trimesh.util.concatenate([FLOOR, wall]), K,
+                       np.eye(4))
+    m = masks[1]
+    assert (m.visible.sum(), m.unoccluded.sum(), m.amodal.sum()) == (800, 800, 1600)
+
+
+def test_scene_parts_outside_the_tagged_bin_hide_without_occluding():
+    # a handle modelled apart from the tagged bin covers columns 20-29 of the object
+    instance, depth = hand_render((30, 60), (20, 30))
+    masks = view_masks(instance, {1: rect(20, 60, 20, 60, 1.0)}, FLOOR, K, np.eye(4), depth=depth)
+    m = masks[1]
+    assert (m.visible.sum(), m.unoccluded.sum(), m.amodal.sum()) == (1200, 1200, 1600)
+    # the floor behind the object (background farther than the object) hides nothing
+    instance, depth = hand_render((20, 60), (0, 0))
+    m = view_masks(instance, {1: rect(20, 60, 20, 60, 1.0)}, FLOOR, K, np.eye(4), depth=depth)[1]
+    assert m.unoccluded.sum() == 1600

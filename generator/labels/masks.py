@@ -1,8 +1,12 @@
-"""Per-object masks of one view (SPEC 2): visible V, unoccluded-by-objects U, amodal A.
+"""Per-object masks of one view (docs/labels.md, "Masks"): visible V, unoccluded-by-objects U,
+amodal A.
 
-V comes from the render's instance map. A and U come from rasterising each object's mesh alone
-(and the bin) at pixel centres, with the same K and pose; Cycles' jittered first sample can still
-hit a rare silhouette pixel the centre misses, so V is added to U and U to A: V ⊆ U ⊆ A exactly.
+V comes from the render's instance map. A comes from rasterising each object's mesh alone at
+pixel centres, with the same K and pose. U is A minus the pixels where the scene (not an object)
+lies in front of the object: the bin, rasterised two-sided since an authored bin may be open,
+single-sided or face inwards, and, from the render, any untagged scene part (handles modelled
+apart, a table edge) seen in front of the object. Cycles' jittered first sample can still hit a
+rare silhouette pixel the centre misses, so V is added to U and U to A: V ⊆ U ⊆ A exactly.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import numpy as np
 
 from generator.labels.raster import mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
 
-BIN_IN_FRONT_TOLERANCE_M = 1e-4
+SCENE_IN_FRONT_TOLERANCE_M = 1e-4  # a surface touching the object (floor contact) does not hide it
 
 
 @dataclass
@@ -27,10 +31,18 @@ class ObjectMasks:
 
 
 def view_masks(instance_map: np.ndarray, meshes: dict[int, object], bin_mesh, K: np.ndarray,
-               T_cam_from_world: np.ndarray) -> dict[int, ObjectMasks]:
-    """Masks of every object in ``meshes`` (world-frame trimeshes keyed by instance_id)."""
+               T_cam_from_world: np.ndarray, depth: np.ndarray | None = None) -> dict[int, ObjectMasks]:
+    """Masks of every object in ``meshes`` (world-frame trimeshes keyed by instance_id).
+
+    ``depth`` is the rendered depth (0 = no hit); with it, background pixels (instance 0) nearer
+    than the object count as scene in front of it, whatever mesh the render saw there.
+    """
     height, width = instance_map.shape
-    bin_depth = mesh_depth_in_camera(bin_mesh.vertices, bin_mesh.faces, K, T_cam_from_world, width, height)
+    scene_depth = mesh_depth_in_camera(bin_mesh.vertices, bin_mesh.faces, K, T_cam_from_world, width, height,
+                                       cull_back_faces=False)
+    if depth is not None:
+        background = (instance_map == 0) & (depth > 0)
+        scene_depth = np.where(background, np.minimum(scene_depth, depth), scene_depth)
     result = {}
     for instance_id, mesh in meshes.items():
         # Work inside the object's projected window; full-image arrays are only filled there.
@@ -43,7 +55,8 @@ def view_masks(instance_map: np.ndarray, meshes: dict[int, object], bin_mesh, K:
             y0, y1, x0, x1 = window
             crop = rasterize_depth(cam, mesh.faces, K, width, height, window=window)
             amodal[y0:y1, x0:x1] |= np.isfinite(crop)
-            unoccluded[y0:y1, x0:x1] |= np.isfinite(crop) & ~(bin_depth[y0:y1, x0:x1] < crop - BIN_IN_FRONT_TOLERANCE_M)
+            scene_in_front = scene_depth[y0:y1, x0:x1] < crop - SCENE_IN_FRONT_TOLERANCE_M
+            unoccluded[y0:y1, x0:x1] |= np.isfinite(crop) & ~scene_in_front
             alone[y0:y1, x0:x1] = crop
         uv = cam[:, :2] / cam[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         truncated = bool((cam[:, 2] <= 0).any() or (uv < 0).any() or (uv[:, 0] > width).any()

@@ -1,6 +1,7 @@
 """A small z-buffer rasteriser (pure numpy) for masks of objects alone.
 
-Samples pixel centres (u + 0.5, v + 0.5) with the camera of SPEC 1; depth is planar z,
+Samples pixel centres (u + 0.5, v + 0.5) with the OpenCV camera of docs/labels.md ("Frames and
+units"); depth is planar z,
 interpolated perspective-correctly (1/z is linear in screen space). Triangles are processed in
 vectorised batches of equal candidate-window size, so the cost grows with the pixels covered,
 not with a Python loop over triangles.
@@ -14,21 +15,24 @@ NEAR_Z = 1e-4
 
 
 def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,
-                    orthographic: bool = False, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+                    orthographic: bool = False, window: tuple[int, int, int, int] | None = None,
+                    cull_back_faces: bool = True) -> np.ndarray:
     """Nearest planar depth of a mesh given in camera coordinates; ``inf`` where it does not project.
 
     Covers the image rows y0:y1 and columns x0:x1 of ``window`` (default: the whole image).
     With ``orthographic`` the pixel is u = fx * x + cx (K's focal lengths in pixels per metre).
+    Culling back faces is only right for closed meshes with outward normals; a mesh that may be
+    open or single-sided (an authored bin) is rasterised with ``cull_back_faces=False``.
     """
     y0, y1, x0, x1 = window if window is not None else (0, height, 0, width)
     depth = np.full((y1 - y0, x1 - x0), np.inf)
     tri = vertices_cam[faces]  # (T, 3, 3)
     if not orthographic:
         tri = tri[(tri[:, :, 2] > NEAR_Z).all(axis=1)]
-    # Closed meshes with outward normals: a back face is always behind a front face, so skip it.
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    facing = normals[:, 2] if orthographic else np.einsum("ij,ij->i", normals, tri[:, 0])
-    tri = tri[facing < 0]
+    if cull_back_faces:  # closed, outward normals: a back face is always behind a front face
+        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        facing = normals[:, 2] if orthographic else np.einsum("ij,ij->i", normals, tri[:, 0])
+        tri = tri[facing < 0]
     if len(tri) == 0:
         return depth
     z = tri[:, :, 2]
@@ -96,9 +100,11 @@ def to_camera(vertices_world: np.ndarray, T_cam_from_world: np.ndarray) -> np.nd
 
 
 def mesh_depth_in_camera(vertices_world: np.ndarray, faces: np.ndarray, K: np.ndarray,
-                         T_cam_from_world: np.ndarray, width: int, height: int) -> np.ndarray:
+                         T_cam_from_world: np.ndarray, width: int, height: int,
+                         cull_back_faces: bool = True) -> np.ndarray:
     """Full-image planar depth of one mesh alone (``inf`` where it does not project)."""
-    return rasterize_depth(to_camera(vertices_world, T_cam_from_world), faces, K, width, height)
+    return rasterize_depth(to_camera(vertices_world, T_cam_from_world), faces, K, width, height,
+                           cull_back_faces=cull_back_faces)
 
 
 def projected_window(vertices_cam: np.ndarray, K: np.ndarray, width: int, height: int):
