@@ -7,6 +7,7 @@ validating, so it must stay light. Every problem is one :class:`ConfigError` lin
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,9 +104,8 @@ def _read_opencv(path: Path):
 
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        reason = (exc.err or str(exc)).strip().splitlines()[0] if str(exc) else "parse error"
-        raise ConfigError(f"{path}: invalid OpenCV FileStorage file ({reason})") from None
+    except (cv2.error, SystemError) as exc:  # the Python binding wraps a parse error in a SystemError
+        raise ConfigError(f"{path}: invalid OpenCV FileStorage file ({_cv_reason(exc)})") from None
     try:
         if not storage.isOpened():
             raise ConfigError(f"{path}: cannot open as an OpenCV FileStorage file")
@@ -133,6 +133,14 @@ def _read_opencv(path: Path):
         raise ConfigError(f"{path}: distortion_coefficients has {dist.size} values "
                           f"(OpenCV models have {', '.join(str(n) for n in sorted(_OPENCV_MODELS) if n)})")
     return size[0], size[1], K, dist, _OPENCV_MODELS[dist.size]
+
+
+def _cv_reason(exc: BaseException) -> str:
+    """The useful part of OpenCV's "OpenCV(4.x) file:line: error: (-212:Parsing error) ..." text, on one line."""
+    cause = (exc.__cause__ or exc.__context__ or exc) if isinstance(exc, SystemError) else exc
+    text = " ".join(str(cause).split())
+    match = re.search(r"\(-?\d+:([^)]*)\)\s*(.*)", text)
+    return f"{match.group(1)}: {match.group(2)}" if match else (text or "parse error")
 
 
 def _opencv_matrix(path: Path, n, name: str) -> np.ndarray:

@@ -119,7 +119,8 @@ def generate_with_camera(tmp_path, camera: dict, views: int = 2, samples: int = 
     from tests.conftest import TINY_CONFIG
 
     raw = {**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1, "views_per_scene": views},
-           "camera": {**TINY_CONFIG["camera"], **camera},
+           # the tiny config's resolution would contradict a calibration file's
+           "camera": {**{k: v for k, v in TINY_CONFIG["camera"].items() if k not in ("width", "height")}, **camera},
            "render": {**TINY_CONFIG["render"], "samples": samples}}
     out = tmp_path / "dataset"
     config = validate(raw, "test config")
