@@ -52,7 +52,8 @@ class DatasetConfig(Section):
 
 class CameraConfig(Section):
     calibration: str | None = Field(
-        None, description="a calibration file of your camera (ROS camera_info YAML, or OpenCV FileStorage "
+        # left out of saved configs while unset, so they (and run records) stay as before calibration files
+        None, exclude_if=lambda path: path is None, description="a calibration file of your camera (ROS camera_info YAML, or OpenCV FileStorage "
                           "YAML/XML with camera_matrix, distortion_coefficients, image_width, image_height): it "
                           "sets width, height, fx, fy, cx, cy; setting one of those to another value is an error")
     width: int = Field(640, ge=8, le=8192, description="image width in pixels")

@@ -52,7 +52,7 @@ def keypoint_ap(dataset: dict, predictions: list, sigmas: dict[int, np.ndarray])
 
 
 def oks(gt_keypoints: list[float], pred_keypoints: list[float], area: float, sigmas: np.ndarray) -> float:
-    """SPEC 6: mean over labelled keypoints of exp(-d^2 / (2 s^2 k^2)), s^2 = object area, k = 2 sigma."""
+    """Mean over labelled keypoints of exp(-d^2 / (2 s^2 k^2)), s^2 = object area, k = 2 sigma."""
     g = np.asarray(gt_keypoints, float).reshape(-1, 3)
     p = np.asarray(pred_keypoints, float).reshape(-1, 3)
     labelled = g[:, 2] > 0

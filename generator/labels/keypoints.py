@@ -1,4 +1,5 @@
-"""Keypoints in COCO form (SPEC 6) and 6D poses per annotation, from geometry and the render."""
+"""Keypoints in COCO form and 6D poses per annotation, from geometry and the render
+(docs/labels.md, "Keypoints" and "Poses")."""
 
 from __future__ import annotations
 
@@ -29,6 +30,6 @@ def keypoint_triplets(points_world: np.ndarray, K: np.ndarray, T_cam_from_world:
 
 
 def pose_record(T_cam_from_world: np.ndarray, T_world_from_object: np.ndarray) -> dict:
-    """Model-to-camera rotation and translation (metres), SPEC 1 and 9."""
+    """Model-to-camera rotation and translation (metres; docs/labels.md, "Poses")."""
     T = T_cam_from_world @ T_world_from_object
     return {"R": rounded(T[:3, :3]), "t": rounded(T[:3, 3])}
