@@ -52,10 +52,11 @@ class DatasetConfig(Section):
 
 class CameraConfig(Section):
     calibration: str | None = Field(
-        # left out of saved configs while unset, so they (and run records) stay as before calibration files
-        None, exclude_if=lambda path: path is None, description="a calibration file of your camera (ROS camera_info YAML, or OpenCV FileStorage "
+        None, description="a calibration file of your camera (ROS camera_info YAML, or OpenCV FileStorage "
                           "YAML/XML with camera_matrix, distortion_coefficients, image_width, image_height): it "
-                          "sets width, height, fx, fy, cx, cy; setting one of those to another value is an error")
+                          "sets width, height, fx, fy, cx, cy; setting one of those to another value is an error",
+        # unset, it is left out of saved configs, so those (and run records) stay as they were before it
+        exclude_if=lambda path: path is None)
     width: int = Field(640, ge=8, le=8192, description="image width in pixels")
     height: int = Field(480, ge=8, le=8192, description="image height in pixels")
     fx: float | None = Field(None, gt=0, description="focal length in pixels (default: from focal_length_mm)")
