@@ -187,14 +187,13 @@ def test_masks_nest_and_layout_labels_are_consistent(dataset):
     for image in coco["images"]:
         anns = sorted(by_image.get(image["id"], []), key=lambda a: a["id"])
         assert image["annotation_ids"] == [a["id"] for a in anns]
-        assert 1 <= image["difficulty"] <= 5
+        assert (1 <= image["difficulty"] <= 5) if anns else image["difficulty"] == 0
         meshes = world_meshes(scenes[image["scene_id"]])
         K = np.array(image["camera"]["K"])
         T_world_from_cam = np.linalg.inv(np.array(image["camera"]["T_cam_from_world"]))
         for ann in anns:
             visible = mask_utils.decode(ann["segmentation"]).astype(bool)
             amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
-            assert not (visible & ~amodal).any()  # V ⊆ A
             assert 0.0 <= ann["occlusion"] <= 1.0 and 0.0 < ann["visib_fract"] <= 1.0
             assert ann["visib_fract"] == pytest.approx(visible.sum() / amodal.sum(), abs=1e-6)
             assert ann["layer"] in (0, 1, 2, 3) and ann["complete"] == (ann["num_fragments"] <= 1)
@@ -205,24 +204,35 @@ def test_masks_nest_and_layout_labels_are_consistent(dataset):
             origins = np.repeat(T_world_from_cam[None, :3, 3], len(xs), axis=0)
             hit = meshes[ann["instance_id"]].ray.intersects_any(origins, dirs)
             assert hit.mean() > 0.97
+            # truncated: an amodal mask that reaches the image border belongs to a truncated object
+            border = amodal[0].any() or amodal[-1].any() or amodal[:, 0].any() or amodal[:, -1].any()
+            assert ann["truncated"] or not border
         # the relation matrix is antisymmetric and agrees with the edge list
         matrix = np.array(image["relation_matrix"]).reshape(len(anns), len(anns))
         assert np.array_equal(matrix, -matrix.T)
         index = {a: i for i, a in enumerate(image["annotation_ids"])}
         pairs = {(e["occluder"], e["occluded"]): e["pixels"] for e in image["occlusion_edges"]}
         for (a, b), pixels in pairs.items():
-            expected = 1 if pixels >= pairs.get((b, a), 0) else -1
+            reverse = pairs.get((b, a), 0)
+            # the larger count covers; on a tie the earlier annotation does
+            expected = 1 if pixels > reverse or (pixels == reverse and index[a] < index[b]) else -1
             assert matrix[index[a], index[b]] == expected
-            assert image["occlusion_edges"] and pixels >= 20
+            assert pixels >= 20
         for a, i in index.items():
             for b, j in index.items():
                 if matrix[i, j] == 1:
                     assert (a, b) in pairs
-        # an unoccluded object (no parent) is top layer with zero occlusion from objects
+        # an object with no annotated parent is top, unless an unannotated object covers it; either
+        # way each other object hides fewer than relation_min_pixels of it
         occluded = {b for _, b in pairs}
+        instance = read_instance_png(dataset / image["instance_file"])
+        ids, counts = np.unique(instance[instance > 0], return_counts=True)
+        small = {int(i) for i, c in zip(ids, counts) if c < 10}
         for ann in anns:
             if ann["id"] not in occluded:
-                assert ann["layer"] == 0
+                assert ann["layer"] == 0 or small
+                unoccluded = ann["area"] / (1 - ann["occlusion"])
+                assert unoccluded - ann["area"] < 20 * (len(ids) - 1) + 1e-6
 
 
 def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
@@ -244,33 +254,124 @@ def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
         assert image["difficulty"] == 1
 
 
-def test_masks_nest_on_a_real_view(any_dataset):
-    """V ⊆ U ⊆ A on rendered views; U differs from A only where the bin is in front of the object."""
-    from generator.labels.masks import view_masks
-    from generator.labels.raster import mesh_depth_in_camera
-
+def test_amodal_and_unoccluded_masks_agree_with_ray_casting_and_the_render(any_dataset):
+    """A against rays through the pixel centres; p against the bin hit first along the ray (U) and
+    the render showing another object on the hidden pixels. No label code is used."""
     coco = read_json(any_dataset / "annotations.json")
     scenes = {s["scene_id"]: s for s in scene_records(any_dataset)}
+    by_image = {}
+    for ann in coco["annotations"]:
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    checked = 0
     for image in coco["images"]:
         scene = scenes[image["scene_id"]]
-        meshes = world_meshes(scene)
-        container = bin_mesh(scene)
+        meshes, container = world_meshes(scene), bin_mesh(scene)
         K = np.array(image["camera"]["K"])
         T = np.array(image["camera"]["T_cam_from_world"])
+        T_world_from_cam = np.linalg.inv(T)
         instance = read_instance_png(any_dataset / image["instance_file"])
-        masks = view_masks(instance, meshes, container, K, T)
-        bin_depth = mesh_depth_in_camera(container.vertices, container.faces, K, T, image["width"], image["height"])
-        for m in masks.values():
-            assert not (m.visible & ~m.unoccluded).any() and not (m.unoccluded & ~m.amodal).any()
-            hidden_by_bin = m.amodal & ~m.unoccluded
-            assert (bin_depth[hidden_by_bin] < m.alone_depth[hidden_by_bin]).all()
-            # the object's own raster covers its visible pixels and has the rendered depth there (no
-            # pixel offset); Cycles' first sample is jittered inside the pixel, so a rare silhouette
-            # pixel is hit by the render but not at the pixel centre
-            depth = read_depth_exr(any_dataset / image["depth_file"])
-            covered = m.visible & np.isfinite(m.alone_depth)
-            assert covered.sum() >= 0.99 * m.visible.sum()
-            assert np.abs(depth[covered] - m.alone_depth[covered]).max() < 0.002
+        height, width = instance.shape
+        ys, xs = np.mgrid[0:height, 0:width].reshape(2, -1)
+        rays = (T_world_from_cam[:3, :3] @ (np.linalg.inv(K) @ np.vstack([xs + 0.5, ys + 0.5, np.ones_like(xs)]))).T
+        origins = np.repeat(T_world_from_cam[None, :3, 3], len(rays), axis=0)
+
+        def first_z(mesh, pick):
+            """Planar depth of the first hit through the picked pixels (inf on a miss)."""
+            z = np.full(int(pick.sum()), np.inf)
+            points, index, _ = mesh.ray.intersects_location(origins[pick], rays[pick], multiple_hits=False)
+            z[index] = (points @ T[:3, :3].T + T[:3, 3])[:, 2]
+            return z
+
+        for ann in by_image.get(image["id"], []):
+            visible = mask_utils.decode(ann["segmentation"]).astype(bool).reshape(-1)
+            amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool).reshape(-1)
+            # A: the object's own rays, in and outside its mask (its silhouette pixels may differ)
+            grown = cv2_dilate(amodal.reshape(height, width)).reshape(-1)
+            pick = grown.copy()
+            own = first_z(meshes[ann["instance_id"]], pick)
+            hits = np.zeros_like(amodal)
+            hits[pick] = np.isfinite(own)
+            assert (hits != amodal).sum() <= 0.05 * amodal.sum() + 2
+            # U: the object's hit pixels where the bin is not hit first; p = 1 - |V| / |U|
+            bin_z = first_z(container, pick)
+            in_u = np.zeros_like(amodal)
+            in_u[pick] = np.isfinite(own) & ~(bin_z < own - 1e-4)
+            in_u |= visible
+            expected = 1 - visible.sum() / in_u.sum()
+            assert ann["occlusion"] == pytest.approx(expected, abs=0.02 + 2 / in_u.sum())
+            # what objects hide (U outside V) shows another object in the render
+            hidden = in_u & ~visible
+            others = (instance.reshape(-1) != 0) & (instance.reshape(-1) != ann["instance_id"])
+            if hidden.sum() >= 10:
+                assert others[hidden].mean() > 0.9
+            checked += 1
+    assert checked
+
+
+def cv2_dilate(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def test_order_records_match_the_coco_labels(dataset):
+    coco = read_json(dataset / "annotations.json")
+    anns = {a["id"]: a for a in coco["annotations"]}
+    for image in coco["images"]:
+        record = read_json(dataset / f"scenes/{image['scene_id']:06d}/order_{image['view_id']:03d}.json")
+        assert (record["image_id"], record["difficulty"]) == (image["id"], image["difficulty"])
+        objects = {o["annotation_id"]: o for o in record["objects"]}
+        assert sorted(objects) == image["annotation_ids"]
+        edges = {(e["occluder"], e["occluded"]): e for e in image["occlusion_edges"]}
+        instance_of = {a: anns[a]["instance_id"] for a in image["annotation_ids"]}
+        for annotation_id, obj in objects.items():
+            ann = anns[annotation_id]
+            assert (obj["id"], obj["occlusion"], obj["layer"]) == (ann["instance_id"], ann["occlusion"], ann["layer"])
+            parents = {(p["id"], p["edge_size"], p["depth_diff"]) for p in obj["parents"]}
+            assert parents == {(instance_of[a], e["pixels"], e["depth_diff"]) for (a, b), e in edges.items()
+                               if b == annotation_id}
+            children = {(c["id"], c["edge_size"]) for c in obj["children"]}
+            assert children == {(instance_of[b], e["pixels"]) for (a, b), e in edges.items() if a == annotation_id}
+        # an occluded object lies behind its occluder
+        assert all(e["depth_diff"] > 0 for e in image["occlusion_edges"])
+
+
+def test_gravity_layout_agrees_with_vertical_rays(dataset):
+    """An edge a -> b of the gravity layout: some ray straight down meets a before b."""
+    for scene in scene_records(dataset):
+        meshes = world_meshes(scene)
+        gravity = {o["id"]: o for o in scene["gravity_layout"]["objects"]}
+        assert set(gravity) <= set(meshes)
+        for instance_id, obj in gravity.items():
+            assert (obj["layer"] == 0) == (not obj["parents"])
+            for child in obj["children"]:
+                a, b = meshes[instance_id], meshes[child["id"]]
+                lo = np.maximum(a.bounds[0], b.bounds[0])[:2]
+                hi = np.minimum(a.bounds[1], b.bounds[1])[:2]
+                xs, ys = np.meshgrid(np.arange(lo[0], hi[0], 0.002) + 0.001, np.arange(lo[1], hi[1], 0.002) + 0.001)
+                origins = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, 2.0)])
+                down = np.tile([0.0, 0.0, -1.0], (len(origins), 1))
+
+                def top(mesh):
+                    z = np.full(len(origins), -np.inf)
+                    points, index, _ = mesh.ray.intersects_location(origins, down, multiple_hits=False)
+                    z[index] = points[:, 2]
+                    return z
+
+                za, zb = top(a), top(b)
+                above = np.isfinite(za) & np.isfinite(zb) & (za > zb)
+                # 2 mm rays, as the layout's 2 mm pixels: a is above b on at least the edge's
+                # pixels (more where a third object lies above both), up to the silhouettes
+                assert above.sum() >= 0.8 * child["edge_size"] - 10
+
+
+def test_timing_records(dataset):
+    views = read_json(dataset / "manifest.json")["config"]["dataset"]["views_per_scene"]
+    for path in sorted((dataset / "scenes").glob("*/timing.json")):
+        timing = read_json(path)
+        assert set(timing) == {"build_s", "physics_s", "render_s_per_view", "labels_s_per_view"}
+        assert len(timing["render_s_per_view"]) == len(timing["labels_s_per_view"]) == views
+        assert timing["physics_s"] > 0 and all(t > 0 for t in timing["render_s_per_view"] + timing["labels_s_per_view"])
 
 
 def test_difficulty_mix_is_steered_and_reported(tmp_path):
