@@ -142,6 +142,7 @@ def test_without_a_calibration_file_nothing_changes():
     assert cam.calibration is None
     assert type(intrinsics_from_config(cam)) is Intrinsics  # so recipes keep their fields
     assert type(intrinsics_from_config(CameraConfig())) is Intrinsics
+    assert "calibration" not in validate({}, "test").to_dict()["camera"]  # saved configs stay as they were
 
 
 @pytest.mark.parametrize("path, K", [
