@@ -57,10 +57,17 @@ def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
     kept = {o["instance_id"] for o in scene["objects"]}
     removed = {r["instance_id"] for r in scene["removed"]}
     assert kept.isdisjoint(removed) and len(kept | removed) == 10
-    inner_x = 0.1 - 0.006
+    # every kept object's centre of mass lies over the bin's cavity: straight below it, the first
+    # surface of the bin's own mesh is the floor or an inner wall, not the rim's top or nothing
+    from generator.shapes import bin_mesh
+
+    b = scene["recipe"]["bin"]
+    container = bin_mesh(b["outer_length_m"], b["outer_width_m"], b["height_m"], b["wall_thickness_m"],
+                         b["floor_thickness_m"], b["draft_angle_deg"], b["corner_radius_m"])
     for obj in scene["objects"]:
-        position = np.array(obj["T_world_from_object"])[:3, 3]
-        assert abs(position[0]) < inner_x and position[2] > 0.0
+        centre = np.array(obj["T_world_from_object"])[:3, 3]
+        below, _, _ = container.ray.intersects_location([centre], [[0.0, 0.0, -1.0]], multiple_hits=False)
+        assert len(below) == 1 and below[0, 2] < b["height_m"] - 0.001, (obj["instance_id"], below)
     # removed objects are gone from the render, so they are never annotated
     coco = read_json(tmp_path / "ds" / "annotations.json")
     assert removed.isdisjoint({a["instance_id"] for a in coco["annotations"]})
@@ -80,3 +87,27 @@ def test_json_files_are_strict_json(tmp_path):
     assert not list(tmp_path.iterdir())  # nothing is left behind, not even a temp file
     write_json(tmp_path / "good.json", {"b": [1.5, -1], "a": 0})
     assert (tmp_path / "good.json").read_text() == '{"a":0,"b":[1.5,-1]}\n'
+
+
+def test_a_dataset_of_another_shard_or_version_is_refused_and_overwrite_replaces_it(tmp_path):
+    import pytest
+
+    from generator.writers.layout import OutputError, Shard, prepare_output_dir, run_record
+
+    out = tmp_path / "ds"
+    run = run_record({"dataset": {"seed": 1}}, Shard(0, 1), "0.1.0")
+    prepare_output_dir(out, False, run)
+    (out / "scenes" / "000000").mkdir()
+    (out / "scenes" / "000000" / "scene.json").write_text("{}")
+    for other in (run_record({"dataset": {"seed": 1}}, Shard(0, 2), "0.1.0"),
+                  run_record({"dataset": {"seed": 1}}, Shard(0, 1), "0.2.0"),
+                  run_record({"dataset": {"seed": 2}}, Shard(0, 1), "0.1.0")):
+        with pytest.raises(OutputError, match="another config, shard or binsynth version"):
+            prepare_output_dir(out, False, other)
+        assert read_json(out / "run.json") == run and (out / "scenes" / "000000" / "scene.json").is_file()
+    prepare_output_dir(out, False, run)  # the same run resumes, its finished scenes kept
+    assert (out / "scenes" / "000000" / "scene.json").is_file()
+    replacement = run_record({"dataset": {"seed": 2}}, Shard(1, 2), "0.1.0")
+    prepare_output_dir(out, True, replacement)
+    assert read_json(out / "run.json") == replacement
+    assert not (out / "scenes" / "000000").exists() and (out / ".binsynth-dataset").is_file()
