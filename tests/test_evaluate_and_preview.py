@@ -161,6 +161,17 @@ def test_add_and_add_s(dataset, gt, tmp_path):
            for a in gt["annotations"]]
     assert pose_accuracy(gt, off, models)["ADD_accuracy_0.1d"] == 0.0
     assert pose_accuracy(gt, perfect[1:], models)["ADD_accuracy_0.1d"] == pytest.approx(1 - 1 / len(perfect))
+    # the curve: half the poses off by 0.045 d, the others by 0.145 d (d: diagonal of the model
+    # points' bounding box); ADD equals the shift: 0 up to 0.04, a half to 0.14, 1 from 0.15
+    shifted = []
+    for k, a in enumerate(gt["annotations"]):
+        diameter = np.linalg.norm(np.ptp(models[a["id"]], axis=0))
+        shift = (0.045 if k % 2 else 0.145) * diameter
+        shifted.append({"annotation_id": a["id"], "R": a["pose"]["R"], "t": list(np.array(a["pose"]["t"]) + [0, shift, 0])})
+    curve = pose_accuracy(gt, shifted, models)["ADD_curve"]
+    half = (len(shifted) // 2) / len(shifted)
+    assert list(curve) == [str(round(0.01 * k, 2)) for k in range(1, 21)]
+    assert [curve[str(round(0.01 * k, 2))] for k in range(1, 21)] == pytest.approx([0.0] * 4 + [half] * 10 + [1.0] * 6)
     pred = tmp_path / "poses.json"
     pred.write_text(json.dumps(perfect))
     result = subprocess.run([sys.executable, "-m", "generator", "evaluate-poses", "--dataset", str(dataset),
