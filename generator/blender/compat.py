@@ -43,7 +43,8 @@ def render_to_multilayer_exr(scene, path: str) -> None:
     bpy.ops.render.render(write_still=False)
     try:
         render.pixel_aspect_x = render.pixel_aspect_y = 1.0
-        bpy.data.images["Render Result"].save_render(path, scene=scene)
+        result = next(image for image in bpy.data.images if image.type == "RENDER_RESULT")  # whatever its name
+        result.save_render(path, scene=scene)
     finally:
         render.pixel_aspect_x, render.pixel_aspect_y = aspect
 
