@@ -86,20 +86,22 @@ def main() -> None:
     args = parser.parse_args()
 
     from generator import pipeline
+    from generator.blender import backend
+    from generator.library import resolve
     from generator.writers.images import read_rgb_png
 
     config = validate(BENCH_CONFIG, "bench")
+    library = resolve(config, "bench")
     with tempfile.TemporaryDirectory() as tmp:
-        summary = pipeline.generate(config, Path(tmp) / "dataset")
+        summary = pipeline.generate(config, library, Path(tmp) / "dataset", backend=backend)
         times = summary.times
         manifest = json.loads((Path(tmp) / "dataset" / "manifest.json").read_text())
         rendered = [read_rgb_png(p) for p in sorted((Path(tmp) / "dataset" / "scenes").glob("*/rgb_*.png"))]
 
-    from generator.blender import backend
     from generator.recipe import sample_scene_recipe
 
-    recipe = sample_scene_recipe(config, 0)
-    scene, _, _ = backend.build_and_drop(recipe, config)
+    recipe = sample_scene_recipe(config, library, 0)
+    scene, _, _ = backend.build_and_drop(recipe, config, library)
     reference = reference_images(scene, recipe, config, REPO / "bench" / ".cache", manifest["blender_version"])
     views = times.views
     result = {

@@ -33,17 +33,19 @@ def main() -> None:
     from generator.labels.annotate import label_view
     from generator.labels.gravity import gravity_layout
     from generator.labels.masks import view_masks
+    from generator.library import resolve
     from generator.recipe import sample_scene_recipe
 
     config = validate(CONFIG, "bench")
-    recipe = sample_scene_recipe(config, 0)
-    scene, physics, _ = backend.build_and_drop(recipe, config)
+    library = resolve(config, "bench")
+    recipe = sample_scene_recipe(config, library, 0)
+    scene, physics, _ = backend.build_and_drop(recipe, config, library)
     with tempfile.TemporaryDirectory() as scratch:
         rendered = next(iter(backend.render_views(scene, recipe, config, scratch)))
     view = recipe.views[0]
 
     start = time.perf_counter()
-    meshes, bin_mesh, objects = pipeline.scene_geometry(recipe, physics)
+    meshes, bin_mesh, objects = pipeline.scene_geometry(recipe, physics, library)
     scene_setup = time.perf_counter() - start
     runs = []
     for _ in range(3):

@@ -31,6 +31,8 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=200)
     args = parser.parse_args()
     from generator import pipeline
+    from generator.blender import backend
+    from generator.library import resolve
 
     config = validate({
         "dataset": {"scenes": args.scenes, "views_per_scene": 1, "seed": 5, "min_visible_pixels": 5},
@@ -45,7 +47,7 @@ def main() -> None:
 
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        pipeline.generate(config, Path(tmp) / "ds", on_view=on_view)
+        pipeline.generate(config, resolve(config, "bench"), Path(tmp) / "ds", backend=backend, on_view=on_view)
     print(json.dumps({
         "bench": "memory_long_run",
         "scenes": args.scenes,

@@ -58,14 +58,15 @@ def main() -> None:
               "surface_error_max_mm": round(1000 * max(errors), 3)}
 
     if not args.skip_ycb:
-        from generator import meshes, templates
+        from generator import meshes, object_geometry
+        from generator.template_schema import shipped_templates
 
         total, worst = 0.0, ("", 0.0)
-        classes = [t for t in templates.all_templates() if t.mesh is not None]
+        classes = [t for t in shipped_templates().values() if t.mesh is not None]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", meshes.MeshRepairWarning)
             for template in classes:
-                mesh, _ = templates.class_mesh(template)
+                mesh, _ = object_geometry.class_mesh(template)
                 parts = meshes.convex_decomposition(mesh)
                 start = time.perf_counter()
                 fit = fit_mesh(mesh, parts)

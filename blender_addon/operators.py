@@ -5,26 +5,25 @@ functions as a headless run, so what the user sees is what a batch renders.
 """
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import bpy
 import numpy as np
 from bpy_extras.io_utils import ExportHelper, ImportHelper
-from mathutils import Vector
 
-from generator.blender.backend import ROLE_PROPERTY as ROLE  # bin, table, spawn_volume, camera, light; object, collision
-from generator.camera import T_CV_FROM_BLENDER, intrinsics_from_config
-from generator.config import ConfigError, load_config
-from generator.recipe import View, sample_scene_recipe, sample_view
-from generator.records import PhysicsResult, RemovedObject, SceneError
+from generator.basics import ConfigError
+from generator.blender import authoring
+from generator.blender.backend import ROLE_PROPERTY as ROLE
+from generator.camera import intrinsics_from_config
+from generator.config import load_config
+from generator.library import resolve
+from generator.recipe import sample_scene_recipe, sample_view
+from generator.records import SceneError
 from generator.writers.layout import OutputError
 
 from . import schema_props
 from .batch import BatchJob
 
-BUILT = "binsynth_built"  # set on what the add-on built (rebuilt on every build); user-tagged objects stay
-INSTANCE = "binsynth_instance"
 USER_ERRORS = (ConfigError, SceneError, OutputError, OSError)
 
 
@@ -37,36 +36,10 @@ def _reported(operator, error: Exception) -> set:
     return {"CANCELLED"}
 
 
-def _tag_new(scene, before: set, role_of) -> None:
-    for obj in scene.objects:
-        if obj.name not in before:
-            obj[ROLE] = role_of(obj)
-            obj[BUILT] = True
-
-
-def clear_built(scene) -> None:
-    """Remove what the add-on built; the user's own (tagged) objects and cameras stay."""
-    for obj in [o for o in scene.objects if o.get(BUILT)]:
-        bpy.data.objects.remove(obj, do_unlink=True)
-
-
-def build_open_scene(context):
-    """(config, recipe, BuiltScene) of the panel's settings, built into the open scene."""
-    from generator.blender import backend
-
+def _resolved(context):
+    """(config, library) of the panel's settings: the same checks as a headless run of the saved config."""
     config = schema_props.to_config(settings(context))
-    recipe = sample_scene_recipe(config, settings(context).scene_index)
-    scene = context.scene
-    clear_built(scene)
-    before = {o.name for o in scene.objects}
-    built = backend.build_scene(recipe)
-    roles = {built.bin.name: "bin", built.table.name: "table"}
-    for instance_id, obj in built.objects.items():
-        roles[obj.name] = "object"
-        obj[INSTANCE] = instance_id
-    _tag_new(scene, before, lambda o: roles.get(o.name, "collision" if o.parent else "light"))
-    scene.pop("binsynth_physics", None)
-    return config, recipe, built
+    return config, resolve(config, "binsynth panel")
 
 
 class BINSYNTH_OT_build_scene(bpy.types.Operator):
@@ -77,7 +50,7 @@ class BINSYNTH_OT_build_scene(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            _, recipe, _ = build_open_scene(context)
+            recipe, _ = authoring.build_open_scene(context.scene, *_resolved(context), settings(context).scene_index)
         except USER_ERRORS as exc:
             return _reported(self, exc)
         self.report({"INFO"}, f"built scene {recipe.scene_id}: {len(recipe.objects)} objects")
@@ -91,15 +64,10 @@ class BINSYNTH_OT_drop_objects(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from generator.blender import backend
-
         try:
-            config, recipe, built = build_open_scene(context)
-            physics = backend.drop(context.scene, built, recipe, config)
+            physics = authoring.drop_open_scene(context.scene, *_resolved(context), settings(context).scene_index)
         except USER_ERRORS as exc:
             return _reported(self, exc)
-        context.scene["binsynth_physics"] = json.dumps({"removed": [[r.instance_id, r.reason] for r in physics.removed],
-                                                        "waves": physics.waves})
         self.report({"INFO"}, f"{len(physics.poses)} objects settled, {len(physics.removed)} fell out")
         return {"FINISHED"}
 
@@ -114,12 +82,12 @@ class BINSYNTH_OT_add_camera(bpy.types.Operator):
         from generator.blender import render
 
         try:
-            config = schema_props.to_config(settings(context))
+            config, library = _resolved(context)
         except USER_ERRORS as exc:
             return _reported(self, exc)
         scene = context.scene
-        count = sum(1 for o in scene.objects if o.get(ROLE) == "camera")
-        recipe = sample_scene_recipe(config, settings(context).scene_index)
+        count = authoring.tagged_cameras(scene)
+        recipe = sample_scene_recipe(config, library, settings(context).scene_index)
         rng = np.random.default_rng([config.dataset.seed, settings(context).scene_index, 1000 + count])
         view = sample_view(config, recipe.bin, rng, count)
         camera = render.create_camera(scene, view.intrinsics, config.camera, name=f"binsynth_view_{count:02d}")
@@ -129,16 +97,6 @@ class BINSYNTH_OT_add_camera(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def current_physics(scene, recipe) -> PhysicsResult:
-    """The poses of the objects as they are now in the open scene (moved by hand or not)."""
-    stored = json.loads(scene.get("binsynth_physics", '{"removed": [], "waves": []}'))
-    poses = {o[INSTANCE]: np.array(o.matrix_world, dtype=float) for o in scene.objects
-             if o.get(ROLE) == "object" and o.get(BUILT)}
-    if not poses:
-        raise SceneError("no binsynth objects in the open scene: build the scene and drop the objects first")
-    return PhysicsResult(poses, [RemovedObject(i, reason) for i, reason in stored["removed"]], stored["waves"], 0.0)
-
-
 class BINSYNTH_OT_render_view(bpy.types.Operator):
     """Render the active camera with every label into the output folder (a one-scene dataset)"""
     bl_idname = "binsynth.render_view"
@@ -146,20 +104,20 @@ class BINSYNTH_OT_render_view(bpy.types.Operator):
 
     def execute(self, context):
         from generator import pipeline
+        from generator.blender import backend
 
         scene = context.scene
         try:
             if scene.camera is None:
                 raise SceneError("no active camera: add a camera view first")
-            config = schema_props.to_config(settings(context))
-            recipe = sample_scene_recipe(config, settings(context).scene_index)
-            T_world_from_cam = np.array(scene.camera.matrix_world, dtype=float) @ np.linalg.inv(T_CV_FROM_BLENDER)
-            recipe = replace(recipe, views=[View(0, intrinsics_from_config(config.camera), T_world_from_cam)])
+            config, library = _resolved(context)
+            recipe = sample_scene_recipe(config, library, settings(context).scene_index)
+            recipe = authoring.recipe_with_view(recipe, intrinsics_from_config(config.camera), scene.camera)
             out = Path(bpy.path.abspath(settings(context).output_dir))
             active = scene.camera
             try:
-                summary = pipeline.generate_open_scene(config, recipe, scene, current_physics(scene, recipe), out,
-                                                       overwrite=True)
+                summary = pipeline.generate_open_scene(config, library, recipe, scene, authoring.current_physics(scene),
+                                                       out, backend=backend, overwrite=True)
             finally:
                 scene.camera = active  # rendering goes through binsynth's own camera
         except USER_ERRORS as exc:
@@ -206,7 +164,7 @@ class BINSYNTH_OT_save_config(bpy.types.Operator, ExportHelper):
         from generator.writers import atomic
 
         try:
-            config = schema_props.to_config(settings(context))
+            config, _ = _resolved(context)  # a config that resolves here resolves headless too
             atomic.write_text(Path(self.filepath), yaml.safe_dump(config.to_dict(), sort_keys=False))
         except USER_ERRORS as exc:
             return _reported(self, exc)
@@ -258,36 +216,6 @@ class BINSYNTH_OT_tag_selected(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def describe_open_scene(scene, blend: Path):
-    """The SceneTemplate of the open scene's tagged objects (what a headless run will use)."""
-    from generator.scene_template import SceneTemplate
-
-    user = [o for o in scene.objects if not o.get(BUILT)]
-    bins = [o for o in user if o.get(ROLE) == "bin" and o.type == "MESH"]
-    if len(bins) != 1:
-        raise SceneError(f"{len(bins)} mesh objects are tagged as bin; tag exactly one")
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    evaluated = bins[0].evaluated_get(depsgraph)
-    mesh = evaluated.to_mesh()
-    try:
-        mesh.calc_loop_triangles()
-        vertices = np.array([v.co for v in mesh.vertices], dtype=float)
-        faces = np.array([t.vertices for t in mesh.loop_triangles], dtype=np.int64)
-    finally:
-        evaluated.to_mesh_clear()
-    world = np.array(bins[0].matrix_world, dtype=float)
-    vertices = vertices @ world[:3, :3].T + world[:3, 3]
-    spawn = [o for o in user if o.get(ROLE) == "spawn_volume"]
-    spawn_box = None
-    if spawn:
-        corners = np.array([spawn[0].matrix_world @ Vector(c) for c in spawn[0].bound_box], dtype=float)
-        spawn_box = (tuple(corners.min(axis=0).tolist()), tuple(corners.max(axis=0).tolist()))
-    cameras = [np.array(o.matrix_world, dtype=float) @ np.linalg.inv(T_CV_FROM_BLENDER)
-               for o in sorted(user, key=lambda o: o.name) if o.get(ROLE) == "camera" and o.type == "CAMERA"]
-    has_lights = any(o.get(ROLE) == "light" for o in user)
-    return SceneTemplate(blend, vertices, faces, spawn_box, cameras, has_lights)
-
-
 class BINSYNTH_OT_save_template(bpy.types.Operator, ExportHelper):
     """Save the open scene (without binsynth's generated objects) as a scene template and point the config at it"""
     bl_idname = "binsynth.save_template"
@@ -295,16 +223,15 @@ class BINSYNTH_OT_save_template(bpy.types.Operator, ExportHelper):
     filename_ext = ".blend"
 
     def execute(self, context):
-        from generator.scene_template import description_path, load_scene_template
+        from generator.scene_template import description_path
         from generator.writers import atomic
 
         blend = Path(self.filepath)
         try:
-            template = describe_open_scene(context.scene, blend)
-            clear_built(context.scene)  # headless runs generate the pile themselves
+            template = authoring.describe_open_scene(context.scene, blend)
+            authoring.clear_built(context.scene)  # headless runs generate the pile themselves
             bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
             atomic.write_json(description_path(blend), template.to_json())
-            load_scene_template.cache_clear()
             settings(context).bin.template_blend = str(blend)
         except USER_ERRORS as exc:
             return _reported(self, exc)
@@ -327,7 +254,7 @@ class BINSYNTH_OT_batch_generate(bpy.types.Operator):
         if "batch" in _JOBS:
             return _reported(self, SceneError("a batch is already running; cancel it first"))
         try:
-            config = schema_props.to_config(settings(context))
+            config, _ = _resolved(context)
             job = BatchJob(config.to_dict(), Path(bpy.path.abspath(settings(context).output_dir)))
         except USER_ERRORS as exc:
             return _reported(self, exc)

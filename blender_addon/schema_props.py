@@ -132,7 +132,7 @@ def load_into(settings, config: Config) -> None:
     for section, kinds in FIELD_KINDS.items():
         group = getattr(settings, section)
         for name, kind in kinds.items():
-            value = data[section][name]
+            value = data[section].get(name)  # fields left out of a dump when unset (camera.calibration) are None
             if kind == "yaml":
                 value = "" if value is None else yaml.safe_dump(value, default_flow_style=True).strip()
             elif kind == "optional_str":

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from generator.config import ConfigError
+from generator.basics import ConfigError
 
 # Models whose all-zero coefficients mean a plain pinhole. A fisheye model is not a pinhole even
 # with zero coefficients (r = f * theta), so those are refused outright.

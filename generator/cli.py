@@ -8,8 +8,10 @@ from pathlib import Path
 
 import yaml
 
-from generator.config import ConfigError, describe_defaults, load_config
+from generator.basics import ConfigError
+from generator.config import describe_defaults, load_config
 from generator.datasets import DatasetError
+from generator.library import resolve
 from generator.records import SceneError
 from generator.writers.layout import OutputError, Shard
 
@@ -105,6 +107,7 @@ def _worker(args) -> int:
     from generator.workers import PROGRESS_PREFIX
 
     config = load_config(args.out / "config.yaml")
+    library = resolve(config, str(args.out / "config.yaml"))
     if args.threads and not config.render.threads:
         config = config.model_copy(update={"render": config.render.model_copy(update={"threads": args.threads})})
     print(f"binsynth-blender {backend.blender_version()}", flush=True)
@@ -112,8 +115,8 @@ def _worker(args) -> int:
     def on_view(scene_id: int, view_id: int) -> None:
         print(f"{PROGRESS_PREFIX}{scene_id} {view_id}", flush=True)
 
-    pipeline.generate_scenes(config, args.out, [int(i) for i in args.scenes.split(",")], pipeline.StageTimes(),
-                             on_view)
+    pipeline.generate_scenes(config, library, backend, args.out, [int(i) for i in args.scenes.split(",")],
+                             pipeline.StageTimes(), on_view)
     return 0
 
 
@@ -155,13 +158,15 @@ def _fit(args) -> int:
     import trimesh
     from scipy.spatial.transform import Rotation
 
-    from generator import meshes, templates
+    from generator import meshes, object_geometry
     from generator.labels.superquadric_fit import FitSettings, cached_mesh_fit
+    from generator.template_schema import shipped_templates
     from generator.writers import atomic
 
-    if templates.template_exists(args.mesh) and templates.load_template(args.mesh).mesh is not None:
-        mesh, _ = templates.class_mesh(templates.load_template(args.mesh))
-    elif templates.template_exists(args.mesh):
+    shipped = shipped_templates()
+    if args.mesh in shipped and shipped[args.mesh].mesh is not None:
+        mesh, _ = object_geometry.class_mesh(shipped[args.mesh])
+    elif args.mesh in shipped:
         raise UsageError(f"{args.mesh} is a procedural class: its superquadric parts are exact, nothing to fit")
     else:
         mesh = meshes.load_object_mesh(Path(args.mesh), args.units)
@@ -206,7 +211,7 @@ def _merge(args) -> int:
 def _ray_submit(args) -> int:
     from generator.distributed import DistributedError, run_on_ray
 
-    load_config(args.config, args.overrides)  # refuse a bad config before any cluster work
+    resolve(load_config(args.config, args.overrides), str(args.config))  # refuse a bad config before any cluster work
     if args.num_shards < 1:
         raise UsageError(f"--num-shards {args.num_shards}: must be at least 1")
     try:
@@ -298,6 +303,7 @@ def _generate(args) -> int:
         if flag is not None:
             overrides.append(f"{key}={flag}")
     config = load_config(args.config, overrides)
+    library = resolve(config, str(args.config))
     try:
         shard = Shard.parse(args.shard)
     except ValueError as exc:
@@ -319,9 +325,11 @@ def _generate(args) -> int:
         bars[0].set_postfix_str(f"scene {scene_id + 1}/{config.dataset.scenes} view {view_id + 1}")
         bars[0].update(1)
 
+    from generator.blender import backend  # imports bpy: only once the inputs are known to be good
+
     try:
-        summary = pipeline.generate(config, args.out, overwrite=args.overwrite, shard=shard, workers=args.workers,
-                                    on_view=on_view)
+        summary = pipeline.generate(config, library, args.out, backend=backend, overwrite=args.overwrite, shard=shard,
+                                    workers=args.workers, on_view=on_view)
     finally:
         for bar in bars:
             bar.close()

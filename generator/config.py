@@ -2,39 +2,23 @@
 
 Every field has a default and a description; ``binsynth config-docs`` prints them. Validation
 errors are raised as :class:`ConfigError` with one line naming the file, key path and problem.
+This is a pure schema: the files a config points at (templates, meshes, an authored scene) are
+read by ``generator.library.resolve``, right after the config.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-
+from generator.basics import ConfigError, FloatRange, IntRange
 
 # The CC0 world HDRIs that ship inside the bpy wheel (datafiles/studiolights/world).
 HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
-
-
-class ConfigError(ValueError):
-    """A config problem, phrased as one line for the user."""
-
-
-def _range_check(lo_name: str, hi_name: str):
-    def check(value):
-        lo, hi = value
-        if lo > hi:
-            raise ValueError(f"range [{lo}, {hi}] has {lo_name} > {hi_name}")
-        return value
-
-    return check
-
-
-FloatRange = Annotated[tuple[float, float], AfterValidator(_range_check("low", "high"))]
-IntRange = Annotated[tuple[int, int], AfterValidator(_range_check("low", "high"))]
 
 
 class Section(BaseModel):
@@ -122,10 +106,6 @@ class BinConfig(Section):
 
     @model_validator(mode="after")
     def _consistent(self):
-        if self.template_blend is not None:
-            from generator.scene_template import load_scene_template
-
-            load_scene_template(self.template_blend)  # a missing or undescribed template fails here, in one line
         half_min = min(self.outer_length_m, self.outer_width_m) / 2
         if self.corner_radius_m >= half_min:
             raise ValueError("corner_radius_m must be smaller than half the outer width")
@@ -163,24 +143,14 @@ class ObjectsConfig(Section):
     )
 
     @model_validator(mode="after")
-    def _known_classes(self):
-        from generator import templates
-
+    def _consistent(self):
         if self.count[0] < 1:
             raise ValueError("count must be at least 1: an empty bin has nothing to label")
         if not self.classes:
             raise ValueError("classes must name at least one template")
-        user_classes = templates.register_mesh_classes(self.mesh_paths)
         for name, weight in self.classes.items():
-            if not templates.template_exists(name):
-                known = templates.builtin_template_names() + user_classes
-                raise ValueError(f"unknown template {name!r} (known: {', '.join(known)})")
             if weight < 0:
                 raise ValueError(f"weight of {name!r} must be >= 0")
-        ids = sorted(templates.load_template(name).category_id for name in self.classes)
-        repeated = sorted({i for i in ids if ids.count(i) > 1})
-        if repeated:
-            raise ValueError(f"two classes share category_id {repeated[0]}; give each class its own id")
         if sum(self.classes.values()) <= 0:
             raise ValueError("class weights must not all be zero")
         if self.difficulty_mix is not None:
@@ -256,23 +226,16 @@ class LabelsConfig(Section):
     superquadric_min_volume_share: float = Field(
         0.03, ge=0, lt=1, description="convex parts of a mesh below this share of its volume are dropped before fitting")
 
-    @model_validator(mode="after")
-    def _fit_settings(self):
-        from generator.labels import superquadric_fit
-
-        superquadric_fit.use_settings(self.superquadric_max_parts, self.superquadric_min_volume_share)
-        return self
-
 
 class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
     camera: CameraConfig = CameraConfig()
     bin: BinConfig = BinConfig()
-    objects: ObjectsConfig = Field(default_factory=ObjectsConfig)  # validated on use: it reads the templates
+    objects: ObjectsConfig = ObjectsConfig()
     physics: PhysicsConfig = PhysicsConfig()
     lighting: LightingConfig = LightingConfig()
     render: RenderConfig = RenderConfig()
-    labels: LabelsConfig = Field(default_factory=LabelsConfig)  # its validator sets the fit limits
+    labels: LabelsConfig = LabelsConfig()
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
@@ -321,7 +284,7 @@ def validate(raw: Any, source: str) -> Config:
         return Config.model_validate(raw)
     except ValidationError as exc:
         cause = exc.errors()[0].get("ctx", {}).get("error")
-        if isinstance(cause, ConfigError):  # a template or mesh file's own problem: it names that file
+        if isinstance(cause, ConfigError):  # a file the config names has its own problem: it names that file
             raise ConfigError(str(cause)) from None
         raise ConfigError(f"{source}: {_describe(exc)}") from None
 

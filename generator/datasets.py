@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from generator.config import ConfigError, validate
+from generator.basics import ConfigError
+from generator.config import validate
+from generator.library import resolve
 from generator.writers import layout
 from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
 
@@ -64,6 +66,7 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
         raise DatasetError(f"scenes {sorted(set(duplicates))[:10]} appear in more than one shard")
     try:
         config = validate(first["config"], str(shard_dirs[0] / layout.RUN))
+        library = resolve(config, str(shard_dirs[0] / layout.RUN))
     except ConfigError as exc:
         raise DatasetError(str(exc)) from None
     missing = sorted(set(range(config.dataset.scenes)) - set(owner))
@@ -78,16 +81,14 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
     blender = json.loads((shard_dirs[0] / layout.MANIFEST).read_text(encoding="utf-8"))["blender_version"] \
         if (shard_dirs[0] / layout.MANIFEST).is_file() else "unknown"
     records = [layout.read_scene_record(out, i) for i in sorted(owner)]
-    pipeline.finalize(out, config, records, blender, pipeline.StageTimes(), merged_shard,
+    pipeline.finalize(out, config, library, records, blender, pipeline.StageTimes(), merged_shard,
                       extra={"merged_from": [str(d) for d in shard_dirs], "missing_scenes": missing})
     return {"scenes": len(owner), "missing": missing}
 
 
 def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
     """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
-    from generator.templates import build_mesh
-
-    layout.load_dataset_config(root)
+    library = resolve(layout.load_dataset_config(root), str(root / layout.CONFIG))
     images = {im["id"]: im for im in coco["images"]}
     objects = {}
     for scene_id in sorted({im["scene_id"] for im in coco["images"]}):
@@ -96,7 +97,7 @@ def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
     points = {}
     for ann in coco["annotations"]:
         obj = objects[(images[ann["image_id"]]["scene_id"], ann["instance_id"])]
-        points[ann["id"]] = np.asarray(build_mesh(obj["template"], obj["dimensions"]).vertices)
+        points[ann["id"]] = np.asarray(library.geometry(obj["template"], obj["dimensions"]).mesh.vertices)
     return points
 
 

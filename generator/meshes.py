@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.config import ConfigError
+from generator.basics import MeshError
 from generator.paths import REPO_ROOT
 from generator.writers.atomic import write_bytes
 
@@ -33,10 +33,6 @@ SHIPPED_CACHE_DIR = REPO_ROOT / "assets" / "cache"
 COACD_SETTINGS = {"threshold": 0.08, "max_convex_hull": 8, "preprocess_resolution": 40,
                   "resolution": 1000, "mcts_iterations": 60, "seed": 0}
 COACD_VERSION = "1.0.14"  # pinned in pyproject; part of the cache key (the module has no __version__)
-
-
-class MeshError(ConfigError):
-    """A mesh file that cannot be used as it is; the message is one line naming the file."""
 
 
 class MeshRepairWarning(UserWarning):

@@ -22,6 +22,7 @@ from generator.config import Config
 from generator.labels.annotate import SceneObject, ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.masks import view_masks
+from generator.library import Library
 from generator.recipe import SceneRecipe, sample_scene_recipe
 from generator.records import PhysicsResult, RenderedView, rounded
 from generator.writers import atomic, coco, images, layout, order
@@ -84,16 +85,17 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
     }
 
 
-def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult) -> tuple[dict, object, dict]:
+def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult, library: Library) -> tuple[dict, object, dict]:
     """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id."""
     meshes, objects = {}, {}
     for inst in recipe.objects:
         if inst.instance_id in physics.poses:
             pose = physics.poses[inst.instance_id]
-            mesh = inst.mesh()
+            mesh = library.mesh(inst.template, inst.dimensions)
             mesh.apply_transform(pose)
             meshes[inst.instance_id] = mesh
-            objects[inst.instance_id] = SceneObject(inst.category_id, pose, inst.keypoints()[1], inst.superquadrics())
+            objects[inst.instance_id] = SceneObject(inst.category_id, pose, library.keypoints(inst.template, inst.dimensions)[1],
+                                                    library.superquadrics(inst.template, inst.dimensions))
     return meshes, recipe.bin.mesh(), objects
 
 
@@ -127,16 +129,16 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     return image, annotations
 
 
-def _generate_scene(scene_id: int, config: Config, backend, scenes_root: Path, scratch: str, times: StageTimes,
-                    on_view) -> None:
+def _generate_scene(scene_id: int, config: Config, library: Library, backend, scenes_root: Path, scratch: str,
+                    times: StageTimes, on_view) -> None:
     """Build, drop, render and label one scene; it appears under its final name only when complete."""
-    recipe = sample_scene_recipe(config, scene_id)
-    scene, physics, build_s = backend.build_and_drop(recipe, config)
-    _write_scene(recipe, scene, physics, build_s, config, backend, scenes_root, scratch, times, on_view)
+    recipe = sample_scene_recipe(config, library, scene_id)
+    scene, physics, build_s = backend.build_and_drop(recipe, config, library)
+    _write_scene(recipe, scene, physics, build_s, config, library, backend, scenes_root, scratch, times, on_view)
 
 
-def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: float, config: Config, backend,
-                 scenes_root: Path, scratch: str, times: StageTimes, on_view) -> None:
+def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: float, config: Config, library: Library,
+                 backend, scenes_root: Path, scratch: str, times: StageTimes, on_view) -> None:
     """Render and label the recipe's views of a dropped scene; the scene directory appears under
     its final name only when complete."""
     scene_id = recipe.scene_id
@@ -148,7 +150,7 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     times.physics += physics.seconds
     first_view = times.views
     image_records, annotation_records = [], []
-    geometry = scene_geometry(recipe, physics)
+    geometry = scene_geometry(recipe, physics, library)
     meshes = geometry[0]
     start = time.perf_counter()
     gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels, recipe.bin.centre_xy())
@@ -176,14 +178,18 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     times.scenes += 1
 
 
-def generate(config: Config, out_dir: Path, *, overwrite: bool = False, shard: layout.Shard = layout.Shard(0, 1),
-             workers: int = 1, on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
-    """Generate the scenes of ``shard`` of the dataset described by ``config`` into ``out_dir``.
+def generate(config: Config, library: Library, out_dir: Path, *, backend, overwrite: bool = False,
+             shard: layout.Shard = layout.Shard(0, 1), workers: int = 1,
+             on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
+    """Generate the scenes of ``shard`` of the dataset described by ``config`` (resolved to
+    ``library``) into ``out_dir``.
 
-    Running it again on an interrupted output directory (same config and shard) keeps the
-    finished scenes, redoes the partial one and finishes the run; the result equals an
-    uninterrupted run. With ``workers`` > 1 the scenes are shared among that many Blender
-    processes. ``on_view(scene_id, view_id)`` is called for every view on disk.
+    ``backend`` builds, drops and renders the scenes: ``generator.blender.backend``, or any
+    object with its functions (``build_and_drop``, ``render_views``, ``blender_version``). With
+    ``workers`` > 1 the scenes are shared among that many Blender processes instead, each with
+    the Blender backend. Running it again on an interrupted output directory (same config and
+    shard) keeps the finished scenes, redoes the partial one and finishes the run; the result
+    equals an uninterrupted run. ``on_view(scene_id, view_id)`` is called for every view on disk.
     """
     out_dir = Path(out_dir)
     times = StageTimes()
@@ -205,54 +211,50 @@ def generate(config: Config, out_dir: Path, *, overwrite: bool = False, shard: l
 
         blender_version = worker_pool.run_workers(out_dir, todo, workers, on_view)
     else:
-        from generator.blender import backend  # imports bpy: only once the inputs are known to be good
-
-        generate_scenes(config, out_dir, todo, times, on_view)
+        generate_scenes(config, library, backend, out_dir, todo, times, on_view)
         blender_version = backend.blender_version()
 
     start = time.perf_counter()
     records = [layout.read_scene_record(out_dir, i) for i in scene_ids]
-    summary = finalize(out_dir, config, records, blender_version, times, shard)
+    summary = finalize(out_dir, config, library, records, blender_version, times, shard)
     times.writing += time.perf_counter() - start
     return summary
 
 
-def generate_open_scene(config: Config, recipe: SceneRecipe, scene, physics: PhysicsResult, out_dir: Path, *,
-                        overwrite: bool = False) -> GenerationSummary:
-    """Render and label an already built and dropped Blender scene (the add-on's open scene) as a
-    one-scene dataset: the same writers and layout as ``generate``."""
-    from generator.blender import backend
-
+def generate_open_scene(config: Config, library: Library, recipe: SceneRecipe, scene, physics: PhysicsResult,
+                        out_dir: Path, *, backend, overwrite: bool = False) -> GenerationSummary:
+    """Render and label an already built and dropped scene of ``backend`` (the add-on's open
+    scene) as a one-scene dataset: the same writers and layout as ``generate``."""
     out_dir = Path(out_dir)
     times = StageTimes()
     shard = layout.Shard(0, 1)
     layout.prepare_output_dir(out_dir, overwrite, layout.run_record(config.to_dict(), shard, generator.__version__))
     atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
-        _write_scene(recipe, scene, physics, 0.0, config, backend, out_dir / layout.SCENES, scratch, times, None)
-    return finalize(out_dir, config, [layout.read_scene_record(out_dir, recipe.scene_id)], backend.blender_version(),
-                    times, shard)
+        _write_scene(recipe, scene, physics, 0.0, config, library, backend, out_dir / layout.SCENES, scratch, times,
+                     None)
+    return finalize(out_dir, config, library, [layout.read_scene_record(out_dir, recipe.scene_id)],
+                    backend.blender_version(), times, shard)
 
 
-def generate_scenes(config: Config, out_dir: Path, scene_ids: list[int], times: StageTimes,
-                    on_view: Callable[[int, int], None] | None = None) -> None:
-    """Generate the given scenes into a prepared output directory (one Blender process)."""
-    from generator.blender import backend
-
+def generate_scenes(config: Config, library: Library, backend, out_dir: Path, scene_ids: list[int],
+                    times: StageTimes, on_view: Callable[[int, int], None] | None = None) -> None:
+    """Generate the given scenes into a prepared output directory (one backend, in this process)."""
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
         for scene_id in scene_ids:
-            _generate_scene(scene_id, config, backend, out_dir / layout.SCENES, scratch, times, on_view)
+            _generate_scene(scene_id, config, library, backend, out_dir / layout.SCENES, scratch, times, on_view)
 
 
-def finalize(out_dir: Path, config: Config, records: list[dict], blender_version: str, times: StageTimes,
-             shard: layout.Shard, extra: dict | None = None) -> GenerationSummary:
+def finalize(out_dir: Path, config: Config, library: Library, records: list[dict], blender_version: str,
+             times: StageTimes, shard: layout.Shard, extra: dict | None = None) -> GenerationSummary:
     """Write annotations.json and manifest.json from the scenes' own records (generate and merge)."""
     images = [im for r in records for im in r["images"]]
     annotations = [a for r in records for a in r["annotations"]]
     removed = sum(len(r["removed"]) for r in records)
     info = {"description": "binsynth synthetic bin-picking dataset", "version": generator.__version__,
             "seed": config.dataset.seed}
-    atomic.write_json(out_dir / layout.ANNOTATIONS, coco.dataset(images, annotations, info, sorted(config.objects.classes)))
+    atomic.write_json(out_dir / layout.ANNOTATIONS,
+                      coco.dataset(images, annotations, info, coco.categories(library, sorted(config.objects.classes))))
     manifest = _manifest(config, blender_version, times, removed)
     manifest.update({"scenes": len(records), "views": len(images), "shard": shard.text(),
                      "scene_ids": [r["scene_id"] for r in records]})

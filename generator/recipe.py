@@ -12,13 +12,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from generator import shapes
+from generator.basics import Vector3
 from generator.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
 from generator.config import Config
+from generator.library import Library
 from generator.records import rounded
-from generator.templates import (
-    MaterialParams, build_collision_parts, build_keypoints, build_mesh, build_superquadrics, instance_mass_kg, load_template,
-    sample_dimensions, sample_material,
-)
+from generator.scene_template import SceneTemplate
+from generator.template_schema import ObjectTemplate
 
 
 @dataclass(frozen=True)
@@ -33,11 +33,11 @@ class BinParams:
     color: tuple[float, float, float]
     roughness: float
     template_blend: str | None = None  # an authored scene (generator.scene_template) replaces the procedural bin
+    # that scene's description, from the library (not part of the recipe's record: the path is)
+    scene_template: SceneTemplate | None = field(default=None, compare=False, repr=False)
 
-    def template(self):
-        from generator.scene_template import load_scene_template
-
-        return load_scene_template(self.template_blend) if self.template_blend else None
+    def template(self) -> SceneTemplate | None:
+        return self.scene_template
 
     def mesh(self):
         if self.template_blend:
@@ -70,6 +70,38 @@ class BinParams:
 
 
 @dataclass(frozen=True)
+class MaterialParams:
+    base_color: Vector3
+    roughness: float
+    metallic: float
+    pattern: str = "plain"
+    pattern_color: Vector3 = (0.9, 0.9, 0.9)
+    pattern_scale: float = 10.0
+    pattern_seed: float = 0.0  # offsets the procedural texture, so two instances differ
+
+
+def sample_dimensions(template: ObjectTemplate, rng: np.random.Generator) -> dict[str, float]:
+    ranges = template.dimensions if template.shape is not None else {"scale": template.scale_range()}
+    return {key: float(rng.uniform(lo, hi)) for key, (lo, hi) in sorted(ranges.items())}
+
+
+def sample_material(template: ObjectTemplate, rng: np.random.Generator) -> MaterialParams:
+    dist = template.material
+
+    def pick(palette):
+        base = np.asarray(palette[int(rng.integers(len(palette)))])
+        return tuple(round(float(c), 6) for c in np.clip(base + rng.uniform(-dist.color_jitter, dist.color_jitter, 3), 0, 1))
+
+    base_color = pick(dist.palette)
+    roughness = round(float(rng.uniform(*dist.roughness)), 6)
+    metallic = round(float(rng.uniform(*dist.metallic)), 6)
+    if dist.pattern == "plain":
+        return MaterialParams(base_color, roughness, metallic)
+    return MaterialParams(base_color, roughness, metallic, dist.pattern, pick(dist.pattern_palette),
+                          round(float(rng.uniform(*dist.pattern_scale)), 6), round(float(rng.uniform(0, 100)), 6))
+
+
+@dataclass(frozen=True)
 class ObjectInstance:
     instance_id: int  # >= 1; 0 is "no object" in the instance map
     template: str
@@ -82,27 +114,6 @@ class ObjectInstance:
     # after the previous wave has settled). Rotation as a unit quaternion (w, x, y, z).
     spawn_offset: tuple[float, float, float]
     spawn_quaternion: tuple[float, float, float, float]
-
-    def mesh(self):
-        return build_mesh(self.template, self.dimensions)
-
-    def collision_parts(self):
-        return build_collision_parts(self.template, self.dimensions)
-
-    def keypoints(self):
-        """(names, (K, 3) points) in the object frame."""
-        return build_keypoints(self.template, self.dimensions)
-
-    def superquadrics(self):
-        """Superquadric parts in the object frame."""
-        return build_superquadrics(self.template, self.dimensions)
-
-    def mass_kg(self) -> float:
-        return instance_mass_kg(self.template, self.dimensions)
-
-    def friction(self) -> float | None:
-        """The class's own friction, or None for the config's."""
-        return load_template(self.template).friction
 
 
 @dataclass(frozen=True)
@@ -144,6 +155,7 @@ class SceneRecipe:
 
     def to_dict(self) -> dict:
         data = asdict(self)
+        del data["bin"]["scene_template"]
         for view, view_data in zip(self.views, data["views"]):
             view_data["T_world_from_cam"] = rounded(view.T_world_from_cam)
             view_data["K"] = rounded(view.intrinsics.K)
@@ -238,9 +250,9 @@ def sample_view(config: Config, bin_params: BinParams, rng: np.random.Generator,
     return View(view_id, intrinsics_from_config(cam), look_at(position, look_at_point))
 
 
-def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
+def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> SceneRecipe:
     rng = np.random.default_rng([config.dataset.seed, scene_id])
-    bin_params = BinParams(**config.bin.model_dump())
+    bin_params = BinParams(**config.bin.model_dump(), scene_template=library.scene_template)
     half_x, half_y = bin_params.inner_floor_half_extents()
 
     mix = config.objects.difficulty_mix
@@ -252,11 +264,11 @@ def sample_scene_recipe(config: Config, scene_id: int) -> SceneRecipe:
 
     drafts = []
     for name in chosen:
-        template = load_template(name)
+        template = library.template(name)
         dims = sample_dimensions(template, rng)
         dims = {k: round(v, 9) for k, v in dims.items()}
         drafts.append((template, dims, sample_material(template, rng), random_quaternion(rng)))
-    radii = [float(np.linalg.norm(build_mesh(t.name, d).vertices, axis=1).max()) for t, d, _, _ in drafts]
+    radii = [float(np.linalg.norm(library.geometry(t.name, d).mesh.vertices, axis=1).max()) for t, d, _, _ in drafts]
 
     offsets: list = [None] * count
     for wave in sorted(set(waves)):

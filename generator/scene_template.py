@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from generator.config import ConfigError
+from generator.basics import ConfigError
 
 ROLES = ("bin", "table", "spawn_volume", "camera", "light")
 
@@ -73,7 +73,6 @@ def description_path(blend: Path) -> Path:
     return Path(str(blend) + ".json")
 
 
-@lru_cache(maxsize=8)
 def load_scene_template(blend: str) -> SceneTemplate:
     path = Path(blend)
     if not path.is_file():

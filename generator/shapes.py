@@ -6,9 +6,12 @@ re-centred so the origin is the centre of mass (what the rigid-body solver needs
 
 from __future__ import annotations
 
+import inspect
 import math
+from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Callable
+from types import MappingProxyType
+from typing import Callable, Mapping
 
 import numpy as np
 import trimesh
@@ -129,19 +132,6 @@ def torus(major_radius_m: float, minor_radius_m: float) -> trimesh.Trimesh:
                                   major_sections=SECTIONS, minor_sections=16)
 
 
-SHAPES: dict[str, Callable[..., trimesh.Trimesh]] = {
-    "box": box,
-    "cylinder": cylinder,
-    "bottle": bottle,
-    "bowl": bowl,
-    "mug": mug,
-    "ellipsoid": ellipsoid,
-    "tube": tube,
-    "bracket": bracket,
-    "torus": torus,
-}
-
-
 # --- convex collision parts for concave shapes --------------------------------------------------
 # Bullet's triangle-mesh collision for moving bodies (GImpact) is ~100x slower than convex
 # shapes, so concave templates collide as a compound of convex pieces that follow the surface.
@@ -209,14 +199,7 @@ def _torus_parts(major_radius_m: float, minor_radius_m: float) -> list[np.ndarra
     return parts
 
 
-COLLISION_PARTS: dict[str, Callable[..., list[np.ndarray]]] = {
-    "mug": _mug_parts, "bowl": _bowl_parts, "tube": _tube_parts, "bracket": _bracket_parts, "torus": _torus_parts,
-}
-
-
 # --- semantic keypoints (SPEC 6), in the builder's frame before re-centring --------------------
-# Each shape names its points, a skeleton over them and, per symmetry, the permutation of the
-# points it induces ("continuous" marks a rotational symmetry about z of any angle).
 
 def _box_keypoints(length_m, width_m, height_m):
     hx, hy, hz = length_m / 2, width_m / 2, height_m / 2
@@ -283,72 +266,29 @@ def _torus_keypoints(major_radius_m, minor_radius_m):
     return _ring("outer", major_radius_m + r, 0.0) + _ring("inner", major_radius_m - r, 0.0)
 
 
-KEYPOINTS: dict[str, Callable[..., list]] = {
-    "box": _box_keypoints, "cylinder": _cylinder_keypoints, "bottle": _bottle_keypoints,
-    "mug": _mug_keypoints, "bowl": _bowl_keypoints, "ellipsoid": _ellipsoid_keypoints,
-    "tube": _tube_keypoints, "bracket": _bracket_keypoints, "torus": _torus_keypoints,
-}
 _RING_EDGES = [("+x", "+y"), ("+y", "-x"), ("-x", "-y"), ("-y", "+x")]
 
 
-def keypoint_skeleton(shape: str, names: list[str]) -> list[tuple[str, str]]:
-    """Edges between named keypoints: box edges, rim rings with their centres, axes."""
-    if shape == "box":
-        corners = [n for n in names if n.startswith("corner_")]
-        return [(a, b) for i, a in enumerate(corners) for b in corners[i + 1:]
-                if sum(x != y for x, y in zip(a[7:], b[7:])) == 1]
-    if shape == "bracket":
-        return [(f"heel_{side}", f"{end}_{side}") for side in ("+y", "-y") for end in ("flange_tip", "leg_tip")] + \
-            [(f"{point}_+y", f"{point}_-y") for point in ("heel", "flange_tip", "leg_tip")]
-    edges = []
-    for prefix in sorted({n.rsplit("_", 1)[0] for n in names if n[-2:] in ("+x", "+y", "-x", "-y") and "_" in n}):
-        edges += [(f"{prefix}_{a}", f"{prefix}_{b}") for a, b in _RING_EDGES]
-    axis = {"cylinder": ("top_center", "bottom_center"), "tube": ("top_center", "bottom_center"),
-            "bottle": ("base_center", "cap_top"), "mug": ("base_center", "rim_center"),
-            "bowl": ("base_center", "inner_bottom"), "ellipsoid": ("top", "bottom")}.get(shape)
-    if axis:
-        edges.append(axis)
-    if shape == "mug":
-        edges += [("handle_top", "handle_outer"), ("handle_outer", "handle_bottom")]
-    if shape == "ellipsoid":
-        edges += [(a, b) for a, b in _RING_EDGES]
-    return edges
+def _box_skeleton(names: list[str]) -> list[tuple[str, str]]:
+    """The twelve box edges: corner pairs that differ in one sign."""
+    corners = [n for n in names if n.startswith("corner_")]
+    return [(a, b) for i, a in enumerate(corners) for b in corners[i + 1:]
+            if sum(x != y for x, y in zip(a[7:], b[7:])) == 1]
 
 
-def keypoint_symmetries(shape: str, names: list[str]) -> dict[str, list[int] | str]:
-    """Symmetry name -> keypoint permutation (index i moves to perm[i]), or "continuous"."""
-    def rotate(mapping) -> list[int]:
-        return [names.index(mapping(n)) for n in names]
+def _bracket_skeleton(names: list[str]) -> list[tuple[str, str]]:
+    return [(f"heel_{side}", f"{end}_{side}") for side in ("+y", "-y") for end in ("flange_tip", "leg_tip")] + \
+        [(f"{point}_+y", f"{point}_-y") for point in ("heel", "flange_tip", "leg_tip")]
 
-    flip_z = {"+x": "+x", "-x": "-x", "+y": "-y", "-y": "+y"}
 
-    def rot_x_180(n: str) -> str:  # (x, y, z) -> (x, -y, -z)
-        if n.startswith("corner_"):
-            return f"corner_{n[7:9]}{'-' if n[9] == '+' else '+'}y{'-' if n[11] == '+' else '+'}z"
-        swaps = {"top_center": "bottom_center", "bottom_center": "top_center", "top": "bottom", "bottom": "top"}
-        if n in swaps:
-            return swaps[n]
-        prefix, _, side = n.rpartition("_")
-        prefix = {"top_rim": "bottom_rim", "bottom_rim": "top_rim"}.get(prefix, prefix)
-        return f"{prefix}_{flip_z[side]}" if prefix else flip_z[side]
-
-    def rot_z_180(n: str) -> str:  # (x, y, z) -> (-x, -y, z)
-        if n.startswith("corner_"):
-            return f"corner_{'-' if n[7] == '+' else '+'}x{'-' if n[9] == '+' else '+'}y{n[11]}z"
-        prefix, _, side = n.rpartition("_")
-        if side in ("+x", "-x", "+y", "-y"):
-            opposite = {"+x": "-x", "-x": "+x", "+y": "-y", "-y": "+y"}[side]
-            return f"{prefix}_{opposite}" if prefix else opposite
-        return n
-
-    if shape in ("box", "ellipsoid"):  # a box and a three-axis ellipsoid: half turns about each axis
-        return {"rot_z_180": rotate(rot_z_180), "rot_x_180": rotate(rot_x_180),
-                "rot_y_180": rotate(lambda n: rot_x_180(rot_z_180(n)))}
-    if shape in ("cylinder", "tube", "torus"):
-        return {"rot_z": "continuous", "rot_x_180": rotate(rot_x_180)}
-    if shape in ("bottle", "bowl"):
-        return {"rot_z": "continuous"}
-    return {}  # the mug's handle and the bracket's unequal legs break every rotation
+def _rings_skeleton(axis: tuple[str, str] | None = None, extra: tuple = ()) -> Callable[[list[str]], list]:
+    """Each named ring (``<prefix>_+x`` ... ``<prefix>_-y``) closed, then the axis, then ``extra``."""
+    def skeleton(names: list[str]) -> list[tuple[str, str]]:
+        edges = []
+        for prefix in sorted({n.rsplit("_", 1)[0] for n in names if n[-2:] in ("+x", "+y", "-x", "-y") and "_" in n}):
+            edges += [(f"{prefix}_{a}", f"{prefix}_{b}") for a, b in _RING_EDGES]
+        return edges + ([axis] if axis else []) + list(extra)
+    return skeleton
 
 
 # --- superquadric parts (SPEC 7), in the builder's frame: (eps1, eps2, (a_x, a_y, a_z), centre[, yaw]) ----
@@ -411,17 +351,50 @@ def _torus_parts_sq(major_radius_m, minor_radius_m):
     return _ring_segments_sq(major_radius_m, r, r, 1.0, 1.0)
 
 
-SUPERQUADRIC_PARTS: dict[str, Callable[..., list]] = {
-    "box": _box_parts_sq, "cylinder": _cylinder_parts_sq, "ellipsoid": _ellipsoid_parts_sq,
-    "bottle": _bottle_parts_sq, "mug": _mug_parts_sq, "bowl": _bowl_parts_sq,
-    "tube": _tube_parts_sq, "bracket": _bracket_parts_sq, "torus": _torus_parts_sq,
-}
+# --- one definition per shape ------------------------------------------------------------------
+
+HALF_TURNS_XYZ = {"rot_z_180": ((0.0, 0.0, 1.0), 180.0), "rot_x_180": ((1.0, 0.0, 0.0), 180.0),
+                  "rot_y_180": ((0.0, 1.0, 0.0), 180.0)}
+SPIN_Z = {"rot_z": ((0.0, 0.0, 1.0), None)}
 
 
-def shape_parameters(shape: str) -> list[str]:
-    import inspect
+@dataclass(frozen=True)
+class ShapeDef:
+    """Everything a procedural shape is, in its builder's frame (before re-centring on the centre
+    of mass); every builder takes the shape's dimensions as keyword arguments, in metres."""
 
-    return list(inspect.signature(SHAPES[shape]).parameters)
+    mesh: Callable[..., trimesh.Trimesh]
+    keypoints: Callable[..., list[tuple[str, tuple[float, float, float]]]]
+    skeleton: Callable[[list[str]], list[tuple[str, str]]]
+    superquadric_parts: Callable[..., list[tuple]]  # (eps1, eps2, (a_x, a_y, a_z), centre[, yaw about z])
+    # name -> rotation about an axis through the centre of mass: (axis, angle in degrees; None = any angle)
+    symmetries: Mapping[str, tuple[tuple[float, float, float], float | None]] = field(default_factory=dict)
+    collision_parts: Callable[..., list[np.ndarray]] | None = None  # None: the mesh's convex hull
+
+    def parameters(self) -> list[str]:
+        return list(inspect.signature(self.mesh).parameters)
+
+
+SHAPES: Mapping[str, ShapeDef] = MappingProxyType({
+    "box": ShapeDef(box, _box_keypoints, _box_skeleton, _box_parts_sq, HALF_TURNS_XYZ),
+    "cylinder": ShapeDef(cylinder, _cylinder_keypoints, _rings_skeleton(("top_center", "bottom_center")),
+                         _cylinder_parts_sq, {**SPIN_Z, "rot_x_180": HALF_TURNS_XYZ["rot_x_180"]}),
+    "bottle": ShapeDef(bottle, _bottle_keypoints, _rings_skeleton(("base_center", "cap_top")), _bottle_parts_sq, SPIN_Z),
+    "mug": ShapeDef(mug, _mug_keypoints, _rings_skeleton(("base_center", "rim_center"), (
+        ("handle_top", "handle_outer"), ("handle_outer", "handle_bottom"))), _mug_parts_sq,
+        collision_parts=_mug_parts),  # the handle breaks every rotation
+    "bowl": ShapeDef(bowl, _bowl_keypoints, _rings_skeleton(("base_center", "inner_bottom")), _bowl_parts_sq, SPIN_Z,
+                     collision_parts=_bowl_parts),
+    # a three-axis ellipsoid: half turns about each axis
+    "ellipsoid": ShapeDef(ellipsoid, _ellipsoid_keypoints, _rings_skeleton(("top", "bottom"), tuple(_RING_EDGES)),
+                          _ellipsoid_parts_sq, HALF_TURNS_XYZ),
+    "tube": ShapeDef(tube, _tube_keypoints, _rings_skeleton(("top_center", "bottom_center")), _tube_parts_sq,
+                     {**SPIN_Z, "rot_x_180": HALF_TURNS_XYZ["rot_x_180"]}, collision_parts=_tube_parts),
+    "bracket": ShapeDef(bracket, _bracket_keypoints, _bracket_skeleton, _bracket_parts_sq,
+                        collision_parts=_bracket_parts),  # unequal legs break every rotation
+    "torus": ShapeDef(torus, _torus_keypoints, _rings_skeleton(), _torus_parts_sq,
+                      {**SPIN_Z, "rot_x_180": HALF_TURNS_XYZ["rot_x_180"]}, collision_parts=_torus_parts),
+})
 
 
 def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.Trimesh, list[np.ndarray]]:
@@ -446,21 +419,16 @@ def object_keypoints(shape: str, dimensions: dict[str, float]) -> tuple[list[str
 
 @lru_cache(maxsize=64)  # a scene's objects (reused by recipe, physics, labels); bounded for long runs
 def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, list[np.ndarray], tuple]:
-    dimensions = dict(dimensions)
-    mesh = SHAPES[shape](**dimensions)
+    definition, dimensions = SHAPES[shape], dict(dimensions)
+    mesh = definition.mesh(**dimensions)
     centre = mesh.center_mass if mesh.is_volume else mesh.bounds.mean(axis=0)
     mesh.apply_translation(-centre)
-    parts = [p - centre for p in COLLISION_PARTS[shape](**dimensions)] if shape in COLLISION_PARTS else []
-    named = KEYPOINTS[shape](**dimensions)
+    parts = [p - centre for p in definition.collision_parts(**dimensions)] if definition.collision_parts else []
+    named = definition.keypoints(**dimensions)
     keypoints = ([n for n, _ in named], np.array([p for _, p in named], dtype=float) - centre)
     superquadrics = [(part[0], part[1], part[2], tuple(np.asarray(part[3]) - centre), part[4] if len(part) > 4 else 0.0)
-                     for part in SUPERQUADRIC_PARTS[shape](**dimensions)]
+                     for part in definition.superquadric_parts(**dimensions)]
     return mesh, parts, (keypoints, superquadrics)
-
-
-def object_mesh(shape: str, dimensions: dict[str, float]) -> trimesh.Trimesh:
-    """The mesh of one object instance, origin at its centre of mass, in metres."""
-    return object_geometry(shape, dimensions)[0]
 
 
 # --- the bin --------------------------------------------------------------------------------

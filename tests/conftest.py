@@ -21,6 +21,15 @@ TINY_CONFIG = {
 }
 
 
+def generate_dataset(config, out: Path, **options):
+    """The pipeline as the CLI runs it: resolve the config, then generate with the Blender backend."""
+    from generator import pipeline
+    from generator.blender import backend
+    from generator.library import resolve
+
+    return pipeline.generate(config, resolve(config), out, backend=backend, **options)
+
+
 @pytest.fixture(scope="session")
 def tiny_config_file(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("config") / "tiny.yaml"
@@ -31,11 +40,10 @@ def tiny_config_file(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def dataset(tmp_path_factory, tiny_config_file) -> Path:
     """Generated in this process through the pipeline API."""
-    from generator import pipeline
     from generator.config import load_config
 
     out = tmp_path_factory.mktemp("ds") / "dataset"
-    pipeline.generate(load_config(tiny_config_file), out)
+    generate_dataset(load_config(tiny_config_file), out)
     return out
 
 
@@ -48,11 +56,10 @@ YCB_CONFIG = {**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1},
 
 @pytest.fixture(scope="session")
 def ycb_dataset(tmp_path_factory) -> Path:
-    from generator import pipeline
     from generator.config import validate
 
     out = tmp_path_factory.mktemp("ds_ycb") / "dataset"
-    pipeline.generate(validate(YCB_CONFIG, "ycb test config"), out)
+    generate_dataset(validate(YCB_CONFIG, "ycb test config"), out)
     return out
 
 

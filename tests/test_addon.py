@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 import pytest
 
-from tests.conftest import REPO, TINY_CONFIG, read_json
+from tests.conftest import REPO, TINY_CONFIG, generate_dataset, read_json
 
 
 @pytest.fixture
@@ -67,13 +67,41 @@ def test_bad_settings_are_reported_not_raised(addon, tmp_path):
         bpy.ops.binsynth.render_view()
 
 
+def test_a_class_whose_mesh_path_is_cleared_is_refused_in_the_panel_as_headless(addon, tmp_path):
+    """The panel resolves its settings exactly as a headless run resolves the saved file: a user
+    class is known only while its mesh path is set, and nothing is left registered after."""
+    import trimesh
+
+    from generator.config import load_config
+    from generator.library import resolve
+
+    trimesh.creation.box(extents=(0.06, 0.04, 0.03)).export(tmp_path / "widget.stl")
+    settings = bpy.context.scene.binsynth
+    settings.objects.mesh_paths = f"[{tmp_path / 'widget.stl'}]"
+    settings.objects.classes = "{widget: 1}"
+    assert bpy.ops.binsynth.build_scene() == {"FINISHED"}
+    assert {o.name.split("_", 2)[-1] for o in _objects_by_role("object").values()} == {"widget"}
+    assert bpy.ops.binsynth.save_config(filepath=str(tmp_path / "with_mesh.yaml")) == {"FINISHED"}
+    saved = load_config(tmp_path / "with_mesh.yaml")
+    assert resolve(saved).template("widget").mesh is not None  # the saved file runs headless
+
+    settings.objects.mesh_paths = "[]"
+    for operator in (bpy.ops.binsynth.build_scene, bpy.ops.binsynth.drop_objects, bpy.ops.binsynth.add_camera):
+        with pytest.raises(RuntimeError, match="unknown template 'widget'"):
+            operator()
+    with pytest.raises(RuntimeError, match="unknown template 'widget'"):
+        bpy.ops.binsynth.save_config(filepath=str(tmp_path / "without_mesh.yaml"))
+    assert not (tmp_path / "without_mesh.yaml").exists()  # never a file that fails headless
+
+
 def test_the_ui_scene_equals_the_headless_scene_and_renders_with_labels(addon, tmp_path):
     module, config = addon
     from generator.blender import backend
+    from generator.library import resolve
     from generator.recipe import sample_scene_recipe
 
     assert bpy.ops.binsynth.build_scene() == {"FINISHED"}
-    recipe = sample_scene_recipe(config, 0)
+    recipe = sample_scene_recipe(config, resolve(config), 0)
     assert len(_objects_by_role("object")) == len(recipe.objects) and len(_objects_by_role("bin")) == 1
     assert bpy.ops.binsynth.drop_objects() == {"FINISHED"}
     ui_poses = {o["binsynth_instance"]: np.array(o.matrix_world) for o in _objects_by_role("object").values()}
@@ -98,7 +126,8 @@ def test_the_ui_scene_equals_the_headless_scene_and_renders_with_labels(addon, t
 
     assert bpy.ops.binsynth.save_config(filepath=str(tmp_path / "from_ui.yaml")) == {"FINISHED"}
     saved = load_config(tmp_path / "from_ui.yaml")
-    _, physics, _ = backend.build_and_drop(sample_scene_recipe(saved, 0), saved)
+    library = resolve(saved)
+    _, physics, _ = backend.build_and_drop(sample_scene_recipe(saved, library, 0), saved, library)
     assert set(physics.poses) == set(ui_poses)
     for instance_id, pose in physics.poses.items():
         assert np.allclose(pose, ui_poses[instance_id], atol=1e-6)
@@ -149,7 +178,7 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
     """Model a bin off-centre in the open scene, tag it, a spawn volume and a rig camera in the
     panel, save the template; a headless run then drops into that bin and renders from that camera."""
     module, config = addon
-    from generator import pipeline, shapes
+    from generator import shapes
     from generator.config import validate
     from generator.scene_template import load_scene_template
 
@@ -180,7 +209,7 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
                          "objects": {"count": [3, 3], "classes": {"box": 1, "fruit": 1}},
                          "bin": {"template_blend": str(blend)}}, "template run")
     out = tmp_path / "dataset"
-    pipeline.generate(headless, out)
+    generate_dataset(headless, out)
     scene = read_json(out / "scenes" / "000000" / "scene.json")
     assert scene["objects"], scene["removed"]
     (lo_x, lo_y, _), (hi_x, hi_y, _) = template.spawn_box

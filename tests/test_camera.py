@@ -114,9 +114,8 @@ def assert_views_agree(dataset, K_expected: np.ndarray) -> list[dict]:
 
 
 def generate_with_camera(tmp_path, camera: dict, views: int = 2, samples: int = 1):
-    from generator import pipeline
     from generator.config import validate
-    from tests.conftest import TINY_CONFIG
+    from tests.conftest import TINY_CONFIG, generate_dataset
 
     raw = {**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1, "views_per_scene": views},
            # the tiny config's resolution would contradict a calibration file's
@@ -124,7 +123,7 @@ def generate_with_camera(tmp_path, camera: dict, views: int = 2, samples: int = 
            "render": {**TINY_CONFIG["render"], "samples": samples}}
     out = tmp_path / "dataset"
     config = validate(raw, "test config")
-    pipeline.generate(config, out)
+    generate_dataset(config, out)
     return out, config
 
 

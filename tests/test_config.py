@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from generator.config import Config, ConfigError, describe_defaults, load_config
+from generator.library import resolve
 from tests.conftest import REPO
 
 
@@ -25,7 +26,7 @@ def write(tmp_path, data) -> str:
     ({"dataset": {"scenes": 0}}, "dataset.scenes", "greater than or equal to 1"),
     ({"camera": {"distance_m": [2.0, 1.0]}}, "camera.distance_m", "low > high"),
     ({"camera": {"elevation_deg": [10, 120]}}, "camera", "elevation_deg must lie in (0, 90]"),
-    ({"objects": {"classes": {"teapot": 1}}}, "objects", "unknown template 'teapot'"),
+    ({"objects": {"classes": {"teapot": 1}}}, "objects.classes", "unknown template 'teapot'"),
     ({"objects": {"count": [0, 0]}}, "objects", "empty bin"),
     ({"render": {"denoiser": "optix"}}, "render.denoiser", "openimagedenoise"),
     ({"lighting": {"hdri": ["moon"]}}, "lighting", "unknown HDRI 'moon'"),
@@ -34,7 +35,7 @@ def write(tmp_path, data) -> str:
 def test_bad_config_names_file_key_and_problem(tmp_path, data, key, expected):
     path = write(tmp_path, data)
     with pytest.raises(ConfigError) as info:
-        load_config(path)
+        resolve(load_config(path), path)  # the schema's own checks, then what the config points at
     message = str(info.value)
     assert "\n" not in message
     assert message.startswith(f"{path}: {key}")

@@ -13,9 +13,12 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from generator.camera import backproject
-from generator.templates import build_mesh
+from generator.config import Config
+from generator.library import resolve
 from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
-from tests.conftest import read_json
+from tests.conftest import generate_dataset, read_json
+
+SHIPPED = resolve(Config())  # the test datasets use shipped classes only
 
 
 def scene_records(dataset):
@@ -26,7 +29,7 @@ def world_meshes(scene):
     dims = {o["instance_id"]: o for o in scene["recipe"]["objects"]}
     meshes = {}
     for obj in scene["objects"]:
-        mesh = build_mesh(obj["template"], dims[obj["instance_id"]]["dimensions"])
+        mesh = SHIPPED.mesh(obj["template"], dims[obj["instance_id"]]["dimensions"])
         mesh.apply_transform(np.array(obj["T_world_from_object"]))
         meshes[obj["instance_id"]] = mesh
     return meshes
@@ -236,7 +239,6 @@ def test_masks_nest_and_layout_labels_are_consistent(dataset):
 
 
 def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
-    from generator import pipeline
     from generator.config import validate
 
     config = validate({
@@ -245,7 +247,7 @@ def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
         "objects": {"count": [1, 1], "classes": {"box": 1}},
         "render": {"samples": 1, "denoiser": "none"},
     }, "inline")
-    pipeline.generate(config, tmp_path / "ds")
+    generate_dataset(config, tmp_path / "ds")
     coco = read_json(tmp_path / "ds" / "annotations.json")
     assert len(coco["annotations"]) == 2
     for ann, image in zip(coco["annotations"], coco["images"]):
@@ -375,7 +377,6 @@ def test_timing_records(dataset):
 
 
 def test_difficulty_mix_is_steered_and_reported(tmp_path):
-    from generator import pipeline
     from generator.config import validate
 
     config = validate({
@@ -384,7 +385,7 @@ def test_difficulty_mix_is_steered_and_reported(tmp_path):
         "objects": {"difficulty_mix": {1: 1, 2: 1, 3: 1, 4: 1, 5: 1}},
         "render": {"samples": 1, "denoiser": "none"},
     }, "inline")
-    pipeline.generate(config, tmp_path / "ds")
+    generate_dataset(config, tmp_path / "ds")
     manifest = read_json(tmp_path / "ds" / "manifest.json")
     coco = read_json(tmp_path / "ds" / "annotations.json")
     report = manifest["difficulty"]
@@ -403,7 +404,6 @@ def test_difficulty_mix_is_steered_and_reported(tmp_path):
 
 def test_pose_and_keypoints_agree_with_the_render(any_dataset):
     from generator.labels.raster import rasterize_depth
-    from generator.templates import build_keypoints
 
     coco = read_json(any_dataset / "annotations.json")
     categories = {c["id"]: c for c in coco["categories"]}
@@ -415,13 +415,13 @@ def test_pose_and_keypoints_agree_with_the_render(any_dataset):
         image = images[ann["image_id"]]
         scene = scenes[image["scene_id"]]
         recipe_obj = next(o for o in scene["recipe"]["objects"] if o["instance_id"] == ann["instance_id"])
-        names, points = build_keypoints(recipe_obj["template"], recipe_obj["dimensions"])
+        names, points = SHIPPED.keypoints(recipe_obj["template"], recipe_obj["dimensions"])
         assert categories[ann["category_id"]]["keypoints"] == names
         K = np.array(image["camera"]["K"])
         R, t = np.array(ann["pose"]["R"]), np.array(ann["pose"]["t"])
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-6)
         # the pose puts the model where the amodal mask is
-        mesh = build_mesh(recipe_obj["template"], recipe_obj["dimensions"])
+        mesh = SHIPPED.mesh(recipe_obj["template"], recipe_obj["dimensions"])
         silhouette = np.isfinite(rasterize_depth(mesh.vertices @ R.T + t, mesh.faces, K, image["width"],
                                                  image["height"]))
         amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
@@ -467,7 +467,7 @@ def test_superquadric_labels_follow_the_object_into_the_camera_frame(any_dataset
         image = images[ann["image_id"]]
         obj = next(o for o in scenes[image["scene_id"]]["recipe"]["objects"] if o["instance_id"] == ann["instance_id"])
         R, t = np.array(ann["pose"]["R"]), np.array(ann["pose"]["t"])
-        points = build_mesh(obj["template"], obj["dimensions"]).sample(1000, seed=0) @ R.T + t
+        points = SHIPPED.mesh(obj["template"], obj["dimensions"]).sample(1000, seed=0) @ R.T + t
         parts = [Superquadric(p["eps1"], p["eps2"], tuple(p["scale"]), np.array(p["R"]), np.array(p["t"]))
                  for p in ann["superquadrics"]]
         distance = np.min([np.abs(p.radial_distance(points)) for p in parts], axis=0)

@@ -9,8 +9,11 @@ import pytest
 import trimesh
 import yaml
 
-from generator import meshes, shapes, templates
-from generator.config import ConfigError, load_config, validate
+from generator import meshes, object_geometry, shapes
+from generator.basics import ConfigError
+from generator.config import Config, load_config, validate
+from generator.library import resolve
+from generator.writers.coco import keypoint_schema
 
 METAGRASPNET_YCB = [
     "003_cracker_box", "004_sugar_box", "008_pudding_box", "009_gelatin_box", "002_master_chef_can",
@@ -18,7 +21,13 @@ METAGRASPNET_YCB = [
     "011_banana", "013_apple", "014_lemon", "016_pear", "017_orange", "015_peach", "018_plum", "024_bowl", "025_mug",
     "019_pitcher_base", "035_power_drill", "037_scissors", "040_large_marker", "036_wood_block", "061_foam_brick",
 ]
-YCB_CLASSES = [t for t in templates.all_templates() if t.mesh is not None and t.mesh.file.startswith("ycb:")]
+SHIPPED = resolve(Config())
+YCB_CLASSES = [t for t in SHIPPED.templates.values() if t.mesh is not None and t.mesh.file.startswith("ycb:")]
+
+
+def user_library(*paths):
+    """The library of a config whose mesh_paths are ``paths``."""
+    return resolve(validate({"objects": {"mesh_paths": [str(p) for p in paths]}}, "test"), "test")
 
 
 def test_the_25_metagraspnet_ycb_classes_are_shipped():
@@ -29,18 +38,18 @@ def test_the_25_metagraspnet_ycb_classes_are_shipped():
 def test_every_ycb_class_loads_closed_with_keypoints_in_its_box(template):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", meshes.MeshRepairWarning)
-        geometry = templates.instance_geometry(template.name, {"scale": 1.0})
+        geometry = SHIPPED.geometry(template.name, {"scale": 1.0})
     mesh = geometry.mesh
     assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
     lo, hi = mesh.bounds
     assert np.all(geometry.keypoints >= lo - 1e-3) and np.all(geometry.keypoints <= hi + 1e-3)
-    schema = templates.keypoint_schema(template)
+    schema = keypoint_schema(SHIPPED, template.name)
     assert len(schema["keypoints"]) == len(geometry.keypoints) >= 3
     # every declared symmetry maps the object onto itself: its surface points onto its surface
     samples = mesh.sample(300, seed=0)
-    for name, sym in templates.class_symmetries(template).items():
+    for name, sym in object_geometry.symmetries(template).items():
         angle = sym.angle_deg if sym.angle_deg is not None else 37.0
-        moved = samples @ templates.rotation_about(sym.axis, angle).T
+        moved = samples @ object_geometry.rotation_about(sym.axis, angle).T
         assert np.median(np.abs(trimesh.proximity.signed_distance(mesh, moved))) < 0.004, name
 
 
@@ -52,9 +61,9 @@ def test_fitted_parts_are_shipped_for_every_ycb_class(monkeypatch):
     from generator.labels import superquadric_fit
 
     monkeypatch.setattr(superquadric_fit, "fit_mesh", refuse)
-    superquadric_fit.class_fit.cache_clear()
+    library = resolve(Config())  # a fresh library: nothing fitted in this process yet
     for template in YCB_CLASSES:
-        fit = superquadric_fit.class_fit(template.name)
+        fit = library.class_fit(template.name)
         assert fit.parts and fit.quality["chamfer_l1_m"] < 0.012, (template.name, fit.quality)
 
 
@@ -66,9 +75,9 @@ def _write_box(path, size=(0.06, 0.04, 0.03)):
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".glb"])
 def test_user_mesh_formats_become_classes(tmp_path, suffix):
     _write_box(tmp_path / f"widget{suffix}")
-    (names,) = [templates.register_mesh_classes([str(tmp_path / f"widget{suffix}")])]
-    assert names == ["widget"]
-    geometry = templates.instance_geometry("widget", {"scale": 1.0})
+    library = user_library(tmp_path / f"widget{suffix}")
+    assert library.user_classes == ("widget",)
+    geometry = library.geometry("widget", {"scale": 1.0})
     assert np.allclose(sorted(geometry.mesh.extents), [0.03, 0.04, 0.06], atol=1e-6)
     assert np.linalg.norm(geometry.mesh.center_mass) < 1e-9
 
@@ -82,13 +91,13 @@ def test_sidecar_sets_units_mass_keypoints_and_symmetries(tmp_path):
         "material": {"palette": [[0.6, 0.6, 0.6]], "metallic": [0.9, 1.0]},
     }, sort_keys=False), encoding="utf-8")
     config = validate({"objects": {"mesh_paths": [str(tmp_path / "plate.stl")], "classes": {"steel_plate": 1}}}, "test")
-    assert config.objects.classes == {"steel_plate": 1}
-    template = templates.load_template("steel_plate")
+    library = resolve(config)
+    template = library.template("steel_plate")
     assert template.category_id == 77 and template.friction == 0.3
-    assert templates.instance_mass_kg("steel_plate", {"scale": 1.0}) == pytest.approx(0.4)
-    geometry = templates.instance_geometry("steel_plate", {"scale": 1.0})
+    assert library.mass_kg("steel_plate", {"scale": 1.0}) == pytest.approx(0.4)
+    geometry = library.geometry("steel_plate", {"scale": 1.0})
     assert np.allclose(sorted(geometry.mesh.extents), [0.01, 0.06, 0.08])
-    schema = templates.keypoint_schema(template)
+    schema = keypoint_schema(library, "steel_plate")
     assert schema["keypoints"] == ["top", "bottom"] and schema["skeleton"] == [[1, 2]]
     assert schema["symmetries"] == {"flip": [1, 0]}  # the half turn about x swaps top and bottom
 
@@ -97,24 +106,23 @@ def test_a_folder_in_the_ycb_download_layout_gives_one_class_per_folder(tmp_path
     for name in ("900_red_block", "901_blue_block"):
         (tmp_path / name / "google_16k").mkdir(parents=True)
         _write_box(tmp_path / name / "google_16k" / "textured.obj")
-    assert templates.register_mesh_classes([str(tmp_path)]) == ["900_red_block", "901_blue_block"]
+    assert user_library(tmp_path).user_classes == ("900_red_block", "901_blue_block")
 
 
 def test_a_concave_user_mesh_collides_as_its_cached_decomposition(tmp_path, monkeypatch):
     monkeypatch.setenv("BINSYNTH_CACHE_DIR", str(tmp_path / "cache"))
     tray = shapes.bowl(radius_m=0.06, height_m=0.04, wall_m=0.005)  # any concave, closed mesh
     tray.export(tmp_path / "tray.stl")
-    templates.register_mesh_classes([str(tmp_path / "tray.stl")])
-    assert templates.load_template("tray").collision == "convex_decomposition"
-    parts = templates.build_collision_parts("tray", {"scale": 1.0})
+    library = user_library(tmp_path / "tray.stl")
+    assert library.template("tray").collision == "convex_decomposition"
+    parts = library.collision_parts("tray", {"scale": 1.0})
     assert len(parts) >= 2 and all(p.is_convex for p in parts)
     assert len(list((tmp_path / "cache").glob("coacd_*.json"))) == 1
     # a second class from the same mesh reads the cache instead of decomposing again
     monkeypatch.setattr(meshes, "compute_decomposition", lambda mesh: pytest.fail("decomposed twice"))
     (tmp_path / "again").mkdir()
     tray.export(tmp_path / "again" / "tray_copy.stl")
-    templates.register_mesh_classes([str(tmp_path / "again" / "tray_copy.stl")])
-    assert len(templates.build_collision_parts("tray_copy", {"scale": 1.0})) == len(parts)
+    assert len(user_library(tmp_path / "again" / "tray_copy.stl").collision_parts("tray_copy", {"scale": 1.0})) == len(parts)
 
 
 def _open_tube(path):
@@ -143,7 +151,7 @@ def test_broken_user_meshes_fail_in_one_line_when_the_config_is_read(tmp_path, m
     config_file = tmp_path / "config.yaml"
     config_file.write_text(yaml.safe_dump({"objects": {"mesh_paths": [str(path)]}}), encoding="utf-8")
     with pytest.raises(ConfigError) as error:
-        load_config(config_file)
+        resolve(load_config(config_file), str(config_file))
     text = str(error.value)
     assert message in text and "\n" not in text and file_name in text
 
@@ -160,7 +168,7 @@ def test_a_repairable_mesh_is_repaired_with_a_warning(tmp_path):
 def test_a_user_class_may_not_shadow_a_shipped_template(tmp_path):
     _write_box(tmp_path / "mug.stl")
     with pytest.raises(ConfigError, match="taken by a shipped template"):
-        templates.register_mesh_classes([str(tmp_path / "mug.stl")])
+        user_library(tmp_path / "mug.stl")
 
 
 def test_a_ycb_mug_dropped_into_the_bin_rests_on_its_floor():
@@ -169,11 +177,12 @@ def test_a_ycb_mug_dropped_into_the_bin_rests_on_its_floor():
     from generator.recipe import sample_scene_recipe
 
     config = validate({"objects": {"count": [1, 1], "classes": {"025_mug": 1}}}, "mug test")
+    library = resolve(config)
     for scene_id in range(3):  # three random drop orientations
-        recipe = sample_scene_recipe(config, scene_id)
-        _, result, _ = backend.build_and_drop(recipe, config)
+        recipe = sample_scene_recipe(config, library, scene_id)
+        _, result, _ = backend.build_and_drop(recipe, config, library)
         assert not result.removed and all(w["settled"] for w in result.waves)
-        mesh = templates.build_mesh("025_mug", recipe.objects[0].dimensions)
+        mesh = library.mesh("025_mug", recipe.objects[0].dimensions)
         mesh.apply_transform(result.poses[1])
         floor_top = recipe.bin.floor_thickness_m
         lowest = float(mesh.vertices[:, 2].min())

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import yaml
 
-from tests.conftest import REPO, read_json
+from tests.conftest import REPO, read_json, generate_dataset
 
 
 def run_cli(*args):
@@ -38,7 +38,6 @@ def test_unwritable_output_is_one_clear_line(tmp_path, tiny_config_file):
 
 
 def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
-    from generator import pipeline
     from generator.config import validate
 
     # A small, shallow bin and many objects in two waves: some must end up on the table.
@@ -49,7 +48,7 @@ def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
         "objects": {"count": [10, 10], "waves": 2, "classes": {"box": 1, "can": 1, "fruit": 1}},
         "render": {"samples": 1, "denoiser": "none"},
     }, "inline")
-    summary = pipeline.generate(config, tmp_path / "ds")
+    summary = generate_dataset(config, tmp_path / "ds")
     scene = read_json(tmp_path / "ds" / "scenes" / "000000" / "scene.json")
     assert [w["wave"] for w in scene["physics"]["waves"]] == [0, 1]
     assert scene["removed"] and summary.removed_objects == len(scene["removed"])

@@ -7,23 +7,29 @@ import pytest
 import trimesh
 
 from generator import shapes
-from generator.config import validate
-from generator.recipe import sample_scene_recipe
-from generator.templates import all_templates, build_collision_parts, build_mesh, sample_dimensions
+from generator.config import Config, validate
+from generator.library import resolve
+from generator.recipe import sample_dimensions, sample_scene_recipe
+
+SHIPPED = resolve(Config())
 
 
-@pytest.mark.parametrize("template", all_templates(), ids=lambda t: t.name)
+def recipe_of(config, scene_id: int):
+    return sample_scene_recipe(config, resolve(config), scene_id)
+
+
+@pytest.mark.parametrize("template", list(SHIPPED.templates.values()), ids=lambda t: t.name)
 def test_template_meshes_are_closed_centred_and_sized(template):
     rng = np.random.default_rng(3)
     for _ in range(5):
         dims = sample_dimensions(template, rng)
-        mesh = build_mesh(template.name, dims)
+        mesh = SHIPPED.mesh(template.name, dims)
         assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
         # origin at the centre of mass (an independent estimate: trimesh's own mass properties)
         assert np.linalg.norm(mesh.center_mass) < 1e-6
         extent = mesh.extents.max()
         assert 0.02 < extent < 0.4  # realistic household object sizes (the YCB hammer is 0.33 m), metres
-        for part in build_collision_parts(template.name, dims):
+        for part in SHIPPED.collision_parts(template.name, dims):
             assert part.is_convex
             # no convex piece sticks out of the visual mesh by more than 3 mm (or the object would
             # hover); hand-made procedural pieces also hug the surface from inside
@@ -34,7 +40,7 @@ def test_template_meshes_are_closed_centred_and_sized(template):
 
 
 def test_at_least_ten_procedural_classes_with_unique_ids():
-    templates = all_templates()
+    templates = list(SHIPPED.templates.values())
     assert len([t for t in templates if t.shape is not None]) >= 10
     assert len({t.category_id for t in templates}) == len(templates)
 
@@ -56,23 +62,23 @@ def test_bin_is_a_closed_container_with_the_requested_footprint():
 def test_recipe_is_deterministic_and_independent_of_scene_count():
     few = validate({"dataset": {"scenes": 2, "seed": 11}}, "inline")
     many = validate({"dataset": {"scenes": 50, "seed": 11}}, "inline")
-    a, b = sample_scene_recipe(few, 1).to_dict(), sample_scene_recipe(many, 1).to_dict()
+    a, b = recipe_of(few, 1).to_dict(), recipe_of(many, 1).to_dict()
     assert a == b
-    assert sample_scene_recipe(few, 0).to_dict() != a
+    assert recipe_of(few, 0).to_dict() != a
     other_seed = validate({"dataset": {"scenes": 2, "seed": 12}}, "inline")
-    assert sample_scene_recipe(other_seed, 1).to_dict() != a
+    assert recipe_of(other_seed, 1).to_dict() != a
 
 
 def test_spawn_poses_do_not_interpenetrate_and_count_follows_config():
     config = validate({"objects": {"count": [20, 20], "waves": 2}}, "inline")
-    recipe = sample_scene_recipe(config, 0)
+    recipe = recipe_of(config, 0)
     assert len(recipe.objects) == 20
     assert {o.wave for o in recipe.objects} == {0, 1}
     for wave in (0, 1):
         members = [o for o in recipe.objects if o.wave == wave]
         meshes = []
         for o in members:
-            m = o.mesh()
+            m = SHIPPED.mesh(o.template, o.dimensions)
             m.apply_transform(trimesh.transformations.quaternion_matrix(o.spawn_quaternion))
             m.apply_translation(o.spawn_offset)
             meshes.append(m)
@@ -85,7 +91,7 @@ def test_spawn_poses_do_not_interpenetrate_and_count_follows_config():
 def test_views_look_at_the_bin_from_the_configured_cap():
     config = validate({"dataset": {"views_per_scene": 8}, "camera": {"elevation_deg": [60, 80],
                                                                        "distance_m": [1.0, 1.2]}}, "inline")
-    for view in sample_scene_recipe(config, 0).views:
+    for view in recipe_of(config, 0).views:
         T = view.T_world_from_cam
         position, forward = T[:3, 3], T[:3, 2]
         assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9)
@@ -106,7 +112,7 @@ def test_difficulty_mix_schedules_levels_and_steers_counts_and_duplicates():
     assert [target_level({2: 3, 5: 1}, i) for i in range(8)].count(2) == 6
     config = validate({"dataset": {"scenes": 10}, "objects": {"difficulty_mix": mix}}, "inline")
     for scene_id in range(10):
-        recipe = sample_scene_recipe(config, scene_id)
+        recipe = recipe_of(config, scene_id)
         classes = [o.template for o in recipe.objects]
         assert recipe.target_difficulty == first_ten[scene_id]
         if recipe.target_difficulty == 1:

@@ -83,24 +83,29 @@ def test_duality_keeps_eps2_below_one_and_stays_close_to_the_surface():
 @pytest.mark.parametrize("name, median_m, p95_m", [("box", 1e-4, 0.002), ("can", 3e-4, 0.0015),
                                                    ("fruit", 3e-4, 0.0005)])
 def test_single_part_templates_are_exact(name, median_m, p95_m):
-    from generator.templates import build_mesh, build_superquadrics, load_template, sample_dimensions
+    from generator.config import Config
+    from generator.library import resolve
+    from generator.recipe import sample_dimensions
 
-    template = load_template(name)
+    library = resolve(Config())
     rng = np.random.default_rng(4)
     for _ in range(3):
-        dims = sample_dimensions(template, rng)
-        (part,) = build_superquadrics(name, dims)
-        points = build_mesh(name, dims).sample(2000, seed=1)
+        dims = sample_dimensions(library.template(name), rng)
+        (part,) = library.superquadrics(name, dims)
+        points = library.mesh(name, dims).sample(2000, seed=1)
         # exact on the faces; box edges are rounded by eps = 0.1 and the can's mesh is a 32-gon
         distance = np.abs(part.radial_distance(points))
         assert np.median(distance) < median_m and np.percentile(distance, 95) < p95_m
 
 
 def test_every_template_reports_its_fit_quality():
-    from generator.templates import all_templates, superquadric_schema
+    from generator.config import Config
+    from generator.library import resolve
+    from generator.writers.coco import superquadric_schema
 
-    for template in all_templates():
-        schema = superquadric_schema(template.name)
+    library = resolve(Config())
+    for template in library.templates.values():
+        schema = superquadric_schema(library, template.name)
         assert schema["superquadrics"] and set(schema["superquadric_fit"]) == {"chamfer_l1_m", "hausdorff95_m"}
         # within 1 cm on average for the procedural shapes (even the bowl); the fitted YCB bowl is
         # the worst mesh class at about 1.1 cm
@@ -179,12 +184,15 @@ def test_exact_template_parts_and_an_independent_fit_agree(name):
     """Fitting the template's mesh (split by its own convex collision pieces) lands on the
     declared parts: exact parts match in exponents and size; approximate ones match as surfaces."""
     from generator.labels.superquadric_fit import FitSettings, fit_mesh
-    from generator.templates import build_mesh, build_superquadrics, instance_geometry, load_template, nominal_dimensions
+    from generator.config import Config
+    from generator.library import resolve
+    from generator.object_geometry import nominal_dimensions
 
-    dims = nominal_dimensions(load_template(name))
-    mesh = build_mesh(name, dims)
-    declared = [canonical(p) for p in build_superquadrics(name, dims)]
-    fit = fit_mesh(mesh, instance_geometry(name, dims).collision_parts, FitSettings(max_parts=len(declared)))
+    library = resolve(Config())
+    dims = nominal_dimensions(library.template(name))
+    mesh = library.mesh(name, dims)
+    declared = [canonical(p) for p in library.superquadrics(name, dims)]
+    fit = fit_mesh(mesh, library.geometry(name, dims).collision_parts, FitSettings(max_parts=len(declared)))
     if name in EXACT:
         assert len(fit.parts) == len(declared)
         for got, want in zip(sorted(fit.parts, key=lambda p: -p.volume()), sorted(declared, key=lambda p: -p.volume())):
@@ -225,13 +233,16 @@ def test_fit_command_prints_parts_and_writes_the_fitted_shapes(tmp_path):
     assert bad.returncode == 2 and "mesh file not found" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 
 
-def test_fit_limits_come_from_the_config():
+def test_fit_limits_come_from_the_config_and_change_nothing_else(tmp_path, monkeypatch):
     from generator.config import validate
     from generator.labels import superquadric_fit
+    from generator.library import resolve
 
-    try:
-        validate({"labels": {"superquadric_max_parts": 2, "superquadric_min_volume_share": 0.1}}, "t")
-        assert superquadric_fit._ACTIVE[0].max_parts == 2 and superquadric_fit._ACTIVE[0].min_volume_share == 0.1
-    finally:
-        validate({}, "defaults")
-    assert superquadric_fit._ACTIVE[0] == superquadric_fit.FitSettings()
+    limited = resolve(validate({"labels": {"superquadric_max_parts": 1, "superquadric_min_volume_share": 0.1}}, "t"))
+    assert limited.fit_settings.max_parts == 1 and limited.fit_settings.min_volume_share == 0.1
+    defaults = resolve(validate({}, "defaults"))  # resolved later, untouched by the other config
+    assert defaults.fit_settings == superquadric_fit.FitSettings()
+    # the limit reaches the fit: the mug (several shipped parts at the defaults) gets one part under the limit
+    monkeypatch.setenv("BINSYNTH_CACHE_DIR", str(tmp_path))
+    assert len(defaults.class_fit("025_mug").parts) >= 2
+    assert len(limited.class_fit("025_mug").parts) == 1

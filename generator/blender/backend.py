@@ -14,6 +14,7 @@ import numpy as np
 
 from generator.blender import compat, physics, render, scene as scene_build
 from generator.config import Config
+from generator.library import Library
 from generator.recipe import SceneRecipe
 from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError
 
@@ -41,7 +42,7 @@ def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None
     return None
 
 
-def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, PhysicsResult, float]:
+def build_and_drop(recipe: SceneRecipe, config: Config, library: Library) -> tuple[object, PhysicsResult, float]:
     """Reset Blender, build the scene and run the drop; returns (scene, physics result, build seconds)."""
     start = time.perf_counter()
     with compat.silenced_output():  # Cycles' one-off device probing chatter
@@ -50,9 +51,9 @@ def build_and_drop(recipe: SceneRecipe, config: Config) -> tuple[object, Physics
         else:
             compat.reset_to_empty_scene()
     scene = bpy.context.scene
-    built = build_scene(recipe)
+    built = build_scene(recipe, library)
     build_seconds = time.perf_counter() - start
-    return scene, drop(scene, built, recipe, config), build_seconds
+    return scene, drop(scene, built, recipe, config, library), build_seconds
 
 
 @dataclass
@@ -67,7 +68,7 @@ def tagged(scene, role: str) -> list:
     return [o for o in scene.objects if o.get(ROLE_PROPERTY) == role]
 
 
-def build_scene(recipe: SceneRecipe) -> BuiltScene:
+def build_scene(recipe: SceneRecipe, library: Library) -> BuiltScene:
     """Bin, table, lights and the (not yet placed) objects, added to the current scene. With a scene
     template the current scene is the template: its tagged bin and table (and lights) are used."""
     template = recipe.bin.template()
@@ -83,10 +84,11 @@ def build_scene(recipe: SceneRecipe) -> BuiltScene:
             marker.hide_render = True
     if template is None or not template.has_lights:
         scene_build.build_lighting(recipe.lighting)
-    return BuiltScene(bin_obj, table_obj, {inst.instance_id: scene_build.build_object(inst) for inst in recipe.objects})
+    return BuiltScene(bin_obj, table_obj,
+                      {inst.instance_id: scene_build.build_object(inst, library) for inst in recipe.objects})
 
 
-def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config) -> PhysicsResult:
+def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library: Library) -> PhysicsResult:
     """Drop the objects wave by wave; objects that end outside the bin are deleted and reported."""
     objects = built.objects
     start = time.perf_counter()
@@ -94,7 +96,9 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config) -> Physi
     passive = {built.bin: "MESH"}
     if built.table is not None:
         passive[built.table] = "MESH" if recipe.bin.template_blend else "BOX"
-    bodies = {objects[i.instance_id].name: physics.BodyParams(i.mass_kg(), i.friction()) for i in recipe.objects}
+    bodies = {objects[i.instance_id].name: physics.BodyParams(library.mass_kg(i.template, i.dimensions),
+                                                              library.template(i.template).friction)
+              for i in recipe.objects}
     dropped: list = []
     waves = []
     for wave in sorted({i.wave for i in recipe.objects}):

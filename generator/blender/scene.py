@@ -8,8 +8,8 @@ from mathutils import Matrix, Quaternion, Vector
 
 from generator.blender import compat
 from generator.camera import T_CV_FROM_BLENDER, look_at
-from generator.recipe import Lighting, ObjectInstance, SceneRecipe
-from generator.templates import MaterialParams
+from generator.library import Library
+from generator.recipe import Lighting, MaterialParams, ObjectInstance, SceneRecipe
 
 TABLE_HALF_SIZE_M = 1.5
 TABLE_THICKNESS_M = 0.04
@@ -123,8 +123,8 @@ def build_table(recipe: SceneRecipe):
     return obj
 
 
-def build_object(instance: ObjectInstance):
-    mesh = instance.mesh()
+def build_object(instance: ObjectInstance, library: Library):
+    mesh = library.mesh(instance.template, instance.dimensions)
     obj = mesh_object(f"object_{instance.instance_id:03d}_{instance.template}", mesh.vertices, mesh.faces,
                       pass_index=instance.instance_id)
     # Smooth shading split at sharp edges keeps curved templates round and boxes crisp.
@@ -136,7 +136,7 @@ def build_object(instance: ObjectInstance):
         _add_pattern(mat, bsdf, m)
     obj.data.materials.append(mat)
     obj.rotation_mode = "QUATERNION"
-    for k, part in enumerate(instance.collision_parts()):
+    for k, part in enumerate(library.collision_parts(instance.template, instance.dimensions)):
         child = mesh_object(f"{obj.name}_collision_{k:02d}", part.vertices, part.faces)
         child.parent = obj
         child.hide_render = True

@@ -15,15 +15,16 @@ and the smallest are merged until at most ``max_parts`` remain; each part is fit
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, replace
-from functools import lru_cache
 
 import numpy as np
 import trimesh
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from generator import meshes
 from generator.labels.superquadrics import EPS_RANGE, Superquadric, canonical, duality_scale_factor, fit_quality
 
 FIT_VERSION = 2  # part of the cache key: bump when the fitting changes its results
@@ -325,45 +326,14 @@ def _from_record(data: dict) -> MeshFit:
 
 
 def cache_key(digest: str, settings: FitSettings) -> str:
-    import hashlib
-
     return hashlib.sha256(f"{digest}|{settings}|fit v{FIT_VERSION}".encode()).hexdigest()[:20]
 
 
 def cached_mesh_fit(mesh: trimesh.Trimesh, settings: FitSettings = FitSettings(), cache_dir=None) -> MeshFit:
     """``fit_mesh`` of a watertight mesh in its own frame, cached by its content (generator.meshes)."""
-    from generator import meshes
-
     key = cache_key(meshes.mesh_digest(mesh), settings)
     found = meshes.cached_json("sqfit", key)
     if found is None:
         found = _record(fit_mesh(mesh, meshes.convex_decomposition(mesh, cache_dir), settings))
         meshes.store_json("sqfit", key, found, cache_dir)
     return _from_record(found)
-
-
-_ACTIVE = [FitSettings()]  # set from the config (labels.superquadric_*) when it is read
-
-
-def use_settings(max_parts: int, min_volume_share: float) -> None:
-    """Fit mesh classes with these limits from now on (the shipped YCB fits use the defaults)."""
-    chosen = replace(FitSettings(), max_parts=max_parts, min_volume_share=min_volume_share)
-    if chosen != _ACTIVE[0]:
-        from generator import templates
-
-        _ACTIVE[0] = chosen
-        class_fit.cache_clear()
-        templates.superquadric_schema.cache_clear()
-
-
-@lru_cache(maxsize=None)
-def class_fit(template_name: str) -> MeshFit:
-    """The fitted parts of a mesh class at scale 1, in its object frame (origin at the centre of mass)."""
-    from generator import templates
-
-    template = templates.load_template(template_name)
-    mesh, centre = templates.class_mesh(template)
-    fit = cached_mesh_fit(mesh, _ACTIVE[0])
-    shift = np.eye(4)
-    shift[:3, 3] = -centre
-    return MeshFit([p.transformed(shift) for p in fit.parts], fit.quality)

@@ -15,8 +15,10 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from generator import object_geometry
 from generator.labels.raster import rasterize_depth
-from generator.templates import build_mesh, class_symmetries, load_template, rotation_about
+from generator.library import resolve
+from generator.template_schema import ObjectTemplate
 from generator.writers import atomic, layout
 from generator.writers.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
 
@@ -27,8 +29,7 @@ SPLIT = "train_pbr"
 PER_INSTANCE_BASE = 1_000_000
 
 
-def bop_object_id(template_name: str, category_id: int, scene_id: int, instance_id: int) -> int:
-    template = load_template(template_name)
+def bop_object_id(template: ObjectTemplate, category_id: int, scene_id: int, instance_id: int) -> int:
     if template.mesh is not None and template.scale_range()[0] == template.scale_range()[1]:
         return category_id
     return PER_INSTANCE_BASE + scene_id * 1000 + instance_id
@@ -47,13 +48,13 @@ def _ply_mm(mesh) -> bytes:
 def _symmetries(template) -> dict:
     """BOP symmetry fields: 4x4 row-major transforms (mm) and continuous axes, about the origin."""
     result = {"symmetries_discrete": [], "symmetries_continuous": []}
-    for sym in class_symmetries(template).values():
+    for sym in object_geometry.symmetries(template).values():
         axis = (np.asarray(sym.axis, float) / np.linalg.norm(sym.axis)).tolist()
         if sym.angle_deg is None:
             result["symmetries_continuous"].append({"axis": axis, "offset": [0, 0, 0]})
         else:
             T = np.eye(4)
-            T[:3, :3] = rotation_about(axis, sym.angle_deg)
+            T[:3, :3] = object_geometry.rotation_about(axis, sym.angle_deg)
             result["symmetries_discrete"].append(np.round(T, 12).reshape(-1).tolist())
     return {key: value for key, value in result.items() if value}
 
@@ -67,7 +68,7 @@ def _bbox(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
 
 def export_bop(root: Path, out: Path) -> dict:
     """Write the BOP layout of the dataset at ``root`` into ``out``; returns counts."""
-    layout.load_dataset_config(root)
+    library = resolve(layout.load_dataset_config(root), str(root / layout.CONFIG))
 
     coco = json.loads((root / layout.ANNOTATIONS).read_text(encoding="utf-8"))
     categories = {c["id"]: c for c in coco["categories"]}
@@ -84,14 +85,14 @@ def export_bop(root: Path, out: Path) -> dict:
         meshes, obj_ids = {}, {}
         for instance_id in poses:
             obj = recipe_objects[instance_id]
-            mesh = build_mesh(obj["template"], obj["dimensions"])
+            template = library.template(obj["template"])
+            mesh = library.mesh(obj["template"], obj["dimensions"])
             meshes[instance_id] = mesh
-            obj_id = obj_ids[instance_id] = bop_object_id(obj["template"], obj["category_id"], scene_id, instance_id)
+            obj_id = obj_ids[instance_id] = bop_object_id(template, obj["category_id"], scene_id, instance_id)
             if str(obj_id) in models_info:
                 continue
             atomic.write_bytes(out / "models" / f"obj_{obj_id:06d}.ply", _ply_mm(mesh))
             lo, hi = mesh.bounds * 1000.0
-            template = load_template(obj["template"])
             models_info[str(obj_id)] = {
                 "diameter": float(np.linalg.norm(hi - lo)),  # bounding-box diagonal, mm
                 "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 
+from pathlib import Path
+
+from generator import object_geometry
 from generator.labels.annotate import ViewLabels
+from generator.labels.superquadrics import canonical, fit_quality
+from generator.library import Library
 from generator.recipe import SceneRecipe, View
 from generator.records import rounded
-from generator.templates import category_record, load_template
 
 MAX_VIEWS_PER_SCENE = 1000
 MAX_INSTANCES_PER_VIEW = 1000
@@ -84,11 +88,41 @@ def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> l
     ]
 
 
-def categories(class_names: list[str]) -> list[dict]:
-    """The config's classes, by category id (the config checks that the ids are unique)."""
-    chosen = sorted((load_template(name) for name in class_names), key=lambda t: t.category_id)
-    return [category_record(t) for t in chosen]
+def keypoint_schema(library: Library, name: str) -> dict:
+    """Category fields: keypoint names, 1-based skeleton, symmetries as keypoint permutations."""
+    template = library.template(name)
+    names = library.nominal_geometry(name).keypoint_names
+    edges = object_geometry.keypoint_skeleton(template, names)
+    return {
+        "keypoints": names,
+        "skeleton": [[names.index(a) + 1, names.index(b) + 1] for a, b in edges],
+        "symmetries": library.symmetry_permutations(name),
+    }
 
 
-def dataset(images: list[dict], annotations: list[dict], info: dict, class_names: list[str]) -> dict:
-    return {"info": info, "images": images, "annotations": annotations, "categories": categories(class_names)}
+def superquadric_schema(library: Library, name: str) -> dict:
+    """Category fields: canonical parts of the nominal instance and how well they fit its mesh."""
+    dims = object_geometry.nominal_dimensions(library.template(name))
+    parts = library.superquadrics(name, dims)
+    return {"superquadrics": [canonical(p).to_record() for p in parts],
+            "superquadric_fit": fit_quality(library.mesh(name, dims), parts)}
+
+
+def category_record(library: Library, name: str) -> dict:
+    template = library.template(name)
+    record = {"id": template.category_id, "name": template.name, "supercategory": template.supercategory,
+              **keypoint_schema(library, name), **superquadric_schema(library, name)}
+    if template.mesh is not None:
+        record["model_source"] = template.mesh.file if template.mesh.file.startswith("ycb:") else Path(template.mesh.file).name
+        record["model_frame_origin_m"] = object_geometry.frame_offset(template)
+    return record
+
+
+def categories(library: Library, class_names: list[str]) -> list[dict]:
+    """The config's classes, by category id (``library.resolve`` checks that the ids are unique)."""
+    chosen = sorted(class_names, key=lambda name: library.template(name).category_id)
+    return [category_record(library, name) for name in chosen]
+
+
+def dataset(images: list[dict], annotations: list[dict], info: dict, categories: list[dict]) -> dict:
+    return {"info": info, "images": images, "annotations": annotations, "categories": categories}

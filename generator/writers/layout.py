@@ -125,8 +125,8 @@ def _remove_leftovers(out: Path) -> None:
 
 
 def load_dataset_config(root: Path):
-    """The dataset's resolved config; reading it also registers the user mesh classes it names,
-    so tools that rebuild meshes from the recipes (BOP export, ADD) know them."""
+    """The dataset's saved config (tools that rebuild meshes from the recipes, such as the BOP
+    export and ADD, resolve it to its library)."""
     from generator.config import load_config
 
     return load_config(Path(root) / CONFIG)

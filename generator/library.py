@@ -1,0 +1,186 @@
+"""``resolve(config) -> Library``: the object classes, scene template and fit settings a config
+names, checked and loaded once, right after the config is read and before any work.
+
+The config is a pure schema; everything it points at (user meshes, an authored scene, class
+names) is resolved here. The result is passed down explicitly to the recipe, the Blender side,
+the labels and the writers; nothing module-level is registered or changed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+import trimesh
+
+from generator import meshes, object_geometry
+from generator.basics import ConfigError
+from generator.config import Config
+from generator.labels.superquadric_fit import FitSettings, MeshFit, cached_mesh_fit
+from generator.object_geometry import Geometry
+from generator.scene_template import SceneTemplate, load_scene_template
+from generator.template_schema import ObjectTemplate, parse_template, read_yaml, shipped_templates
+
+USER_CATEGORY_BASE = 1000  # user classes without a category_id get 1000, 1001, ... in name order
+DEFAULT_USER_MATERIAL = {"palette": [[0.55, 0.55, 0.58], [0.15, 0.15, 0.17], [0.75, 0.6, 0.2], [0.2, 0.35, 0.6]],
+                         "roughness": [0.3, 0.6]}
+YCB_LAYOUT = ("google_16k/textured.obj", "tsdf/textured.obj", "poisson/textured.ply", "google_16k/nontextured.ply")
+CONCAVE_SOLIDITY = 0.9  # a user mesh under this share of its hull's volume collides as its convex decomposition
+
+
+class Library:
+    """What a config's classes are: templates by name, their geometry (memoised per library),
+    the authored scene template (or None) and the superquadric fit settings."""
+
+    def __init__(self, templates: Mapping[str, ObjectTemplate], user_classes: tuple[str, ...],
+                 scene_template: SceneTemplate | None, fit_settings: FitSettings):
+        self.templates = MappingProxyType(dict(templates))
+        self.user_classes = user_classes
+        self.scene_template = scene_template
+        self.fit_settings = fit_settings
+        # a scene's objects are asked for by recipe, physics and labels: memoise them, bounded for long runs
+        self._geometry = lru_cache(maxsize=64)(self._build_geometry)
+        self._fits: dict[str, MeshFit] = {}
+
+    def template(self, name: str) -> ObjectTemplate:
+        try:
+            return self.templates[name]
+        except KeyError:
+            raise ConfigError(f"unknown template {name!r} (known: {', '.join(sorted(self.templates))})") from None
+
+    # --- per instance (object frame, origin at the centre of mass, metres) ----------------------------
+
+    def geometry(self, name: str, dimensions: dict[str, float]) -> Geometry:
+        """Shared between callers: do not modify (the accessors below hand out copies)."""
+        return self._geometry(name, tuple(sorted(dimensions.items())))
+
+    def _build_geometry(self, name: str, dimensions: tuple) -> Geometry:
+        return object_geometry.instance_geometry(self.template(name), dict(dimensions))
+
+    def mesh(self, name: str, dimensions: dict[str, float]) -> trimesh.Trimesh:
+        return self.geometry(name, dimensions).mesh.copy()
+
+    def keypoints(self, name: str, dimensions: dict[str, float]) -> tuple[list[str], np.ndarray]:
+        geometry = self.geometry(name, dimensions)
+        return list(geometry.keypoint_names), geometry.keypoints.copy()
+
+    def collision_parts(self, name: str, dimensions: dict[str, float]) -> list[trimesh.Trimesh]:
+        """Convex collision pieces; empty when the whole mesh's hull is used."""
+        if self.template(name).collision == "convex_hull":
+            return []
+        return [trimesh.convex.convex_hull(points) for points in self.geometry(name, dimensions).collision_parts]
+
+    def superquadrics(self, name: str, dimensions: dict[str, float]) -> list:
+        """Exact (declared) parts for procedural shapes, fitted (cached) ones for mesh classes."""
+        template = self.template(name)
+        fit = self.class_fit(name) if template.mesh is not None else None
+        return object_geometry.superquadric_parts(template, dimensions, fit)
+
+    def mass_kg(self, name: str, dimensions: dict[str, float]) -> float:
+        return object_geometry.mass_kg(self.template(name), self.geometry(name, dimensions), dimensions)
+
+    # --- per class --------------------------------------------------------------------------------------
+
+    def nominal_geometry(self, name: str) -> Geometry:
+        return self.geometry(name, object_geometry.nominal_dimensions(self.template(name)))
+
+    def symmetry_permutations(self, name: str) -> dict[str, list[int] | str]:
+        return object_geometry.symmetry_permutations(self.template(name), self.nominal_geometry(name))
+
+    def class_fit(self, name: str) -> MeshFit:
+        """A mesh class's fitted superquadric parts at scale 1, in its object frame."""
+        if name not in self._fits:
+            template = self.template(name)
+            mesh, centre = object_geometry.class_mesh(template)
+            fit = cached_mesh_fit(mesh, self.fit_settings)
+            shift = np.eye(4)
+            shift[:3, 3] = -centre
+            self._fits[name] = MeshFit([p.transformed(shift) for p in fit.parts], fit.quality)
+        return self._fits[name]
+
+
+def resolve(config: Config, source: str = "config") -> Library:
+    """The config's library; every problem is a ConfigError of one line naming ``source`` (the
+    config file) and the key, or the asset file at fault."""
+    shipped = shipped_templates()
+    user = mesh_classes(config.objects.mesh_paths, shipped)
+    templates = {**shipped, **user}
+    for name in config.objects.classes:
+        if name not in templates:
+            raise ConfigError(f"{source}: objects.classes: unknown template {name!r} "
+                              f"(known: {', '.join(sorted(shipped) + sorted(user))})")
+    ids = sorted(templates[name].category_id for name in config.objects.classes)
+    repeated = sorted({i for i in ids if ids.count(i) > 1})
+    if repeated:
+        raise ConfigError(f"{source}: objects.classes: two classes share category_id {repeated[0]}; "
+                          "give each class its own id")
+    scene = load_scene_template(config.bin.template_blend) if config.bin.template_blend else None
+    fit = replace(FitSettings(), max_parts=config.labels.superquadric_max_parts,
+                  min_volume_share=config.labels.superquadric_min_volume_share)
+    library = Library(templates, tuple(user), scene, fit)
+    for name in user:
+        library.symmetry_permutations(name)  # a symmetry that maps no keypoint onto another is an error now
+    return library
+
+
+# --- user meshes -------------------------------------------------------------------------------------
+
+def _mesh_files(path: Path) -> list[tuple[str, Path, Path | None]]:
+    """(class name, mesh file, sidecar or None) for a mesh file or a folder of classes.
+
+    A folder holds mesh files (``<name>.<ext>`` with an optional ``<name>.yaml``) and/or class
+    folders in the YCB download layout (``<name>/google_16k/textured.obj`` and so on, with an
+    optional ``<name>/binsynth.yaml``).
+    """
+    if path.is_file():
+        sidecar = path.with_suffix(".yaml")
+        return [(path.stem, path, sidecar if sidecar.is_file() else None)]
+    if not path.is_dir():
+        raise ConfigError(f"{path}: mesh path not found")
+    found = []
+    for entry in sorted(path.iterdir()):
+        if entry.is_file() and entry.suffix.lower() in meshes.MESH_SUFFIXES:
+            found.extend(_mesh_files(entry))
+        elif entry.is_dir():
+            for relative in YCB_LAYOUT:
+                if (entry / relative).is_file():
+                    sidecar = entry / "binsynth.yaml"
+                    found.append((entry.name, entry / relative, sidecar if sidecar.is_file() else None))
+                    break
+    if not found:
+        raise ConfigError(f"{path}: no mesh files ({', '.join(meshes.MESH_SUFFIXES)}) or YCB class folders")
+    return found
+
+
+def mesh_classes(paths: list[str], shipped: Mapping[str, ObjectTemplate]) -> dict[str, ObjectTemplate]:
+    """User meshes as templates, by name, checked now so that a bad file fails before any scene."""
+    found: dict[str, ObjectTemplate] = {}
+    entries = [entry for p in paths for entry in _mesh_files(Path(p).expanduser())]
+    for index, (name, mesh_file, sidecar) in enumerate(entries):
+        raw = read_yaml(sidecar) if sidecar else {}
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{sidecar}: a sidecar is a mapping of template fields")
+        raw = dict(raw)
+        mesh_fields = {k: raw.pop(k) for k in ("units", "scale") if k in raw}
+        raw.setdefault("name", name)
+        raw.setdefault("category_id", USER_CATEGORY_BASE + index)
+        raw.setdefault("supercategory", "user")
+        raw.setdefault("material", DEFAULT_USER_MATERIAL)
+        raw["mesh"] = {"file": str(mesh_file.resolve()), **mesh_fields}
+        where = sidecar or mesh_file
+        template = parse_template(raw, where, mesh_file.parent)
+        if template.name in shipped:
+            raise ConfigError(f"{where}: class name {template.name!r} is taken by a shipped template; rename it")
+        if template.name in found:
+            raise ConfigError(f"{where}: two user meshes are both called {template.name!r}")
+        if "collision" not in raw:  # concave meshes collide as their convex decomposition
+            mesh = object_geometry.class_mesh(template)[0]
+            concave = mesh.volume / mesh.convex_hull.volume < CONCAVE_SOLIDITY
+            template = parse_template({**raw, "collision": "convex_decomposition" if concave else "convex_hull"},
+                                      where, mesh_file.parent)
+        found[template.name] = template
+    return found

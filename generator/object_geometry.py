@@ -1,0 +1,200 @@
+"""Geometry of object classes and instances (pure numpy/trimesh), from their templates.
+
+Per sampled instance every class gives the same things: mesh, convex collision parts, named
+keypoints and superquadric parts, all in the object frame whose origin is the centre of mass
+(what the rigid-body solver needs). Mesh files are loaded and repaired once per process and
+file content (memoised by path, size and modification time), so nothing needs clearing when a
+user edits a mesh.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from generator import meshes, shapes
+from generator.basics import ConfigError, Vector3
+from generator.labels.superquadric_fit import MeshFit
+from generator.labels.superquadrics import Superquadric
+from generator.template_schema import ObjectTemplate, Symmetry
+
+SYMMETRY_MATCH_TOL = 0.05  # a symmetry must map each keypoint within this share of the object size onto one
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """One instance in its object frame (origin at the centre of mass), metres. Shared: do not modify."""
+    mesh: trimesh.Trimesh
+    collision_parts: list[np.ndarray]  # convex piece point sets; empty: the whole mesh's hull
+    keypoint_names: list[str]
+    keypoints: np.ndarray
+
+
+@dataclass(frozen=True)
+class ClassGeometry:
+    """A mesh class at scale 1: mesh centred on its centre of mass, where that centre lies in the
+    mesh file's frame, collision parts and keypoints in the object frame."""
+    mesh: trimesh.Trimesh
+    centre: np.ndarray
+    collision_parts: list[np.ndarray]
+    keypoint_names: list[str]
+    keypoints: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Keyed:
+    """A template handed to a memoised function under a key that stands for its content."""
+    key: tuple
+    template: ObjectTemplate = field(compare=False, hash=False)
+
+
+def mesh_file(template: ObjectTemplate) -> Path:
+    source = template.mesh.file
+    if source.startswith("ycb:"):
+        return meshes.ycb_mesh_path(source[4:])
+    path = Path(source)
+    return path if path.is_absolute() else template.source_dir / path
+
+
+def _content_key(template: ObjectTemplate) -> tuple:
+    path = mesh_file(template).resolve()
+    try:
+        stat = path.stat()
+        identity = (stat.st_size, stat.st_mtime_ns)
+    except OSError:  # loading will name the missing file
+        identity = None
+    return template.model_dump_json(), str(path), identity
+
+
+def class_mesh(template: ObjectTemplate) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """(the class's mesh in its file frame, metres, repaired; its centre of mass). Shared: do not modify."""
+    return _class_mesh(_Keyed(_content_key(template), template))
+
+
+@lru_cache(maxsize=64)
+def _class_mesh(keyed: _Keyed) -> tuple[trimesh.Trimesh, np.ndarray]:
+    template = keyed.template
+    with warnings.catch_warnings():
+        if template.mesh.file.startswith("ycb:"):  # 20 shipped YCB scans need the same known repair: no news
+            warnings.simplefilter("ignore", meshes.MeshRepairWarning)
+        mesh = meshes.load_object_mesh(mesh_file(template), template.mesh.units, template.mesh.scale)
+    return mesh, np.asarray(mesh.center_mass, float)
+
+
+def class_geometry(template: ObjectTemplate) -> ClassGeometry:
+    return _class_geometry(_Keyed(_content_key(template), template))
+
+
+@lru_cache(maxsize=64)
+def _class_geometry(keyed: _Keyed) -> ClassGeometry:
+    template = keyed.template
+    mesh, centre = class_mesh(template)
+    parts = []
+    if template.collision == "convex_decomposition":
+        parts = [p - centre for p in meshes.convex_decomposition(mesh)]
+    names, points = _mesh_keypoints(template, mesh)
+    centred = mesh.copy()
+    centred.apply_translation(-centre)
+    return ClassGeometry(centred, centre, parts, names, points - centre)
+
+
+def _mesh_keypoints(template: ObjectTemplate, mesh: trimesh.Trimesh) -> tuple[list[str], np.ndarray]:
+    """The template's keypoints, or by default the bounding-box centre and the extreme surface
+    points along +-x, +-y, +-z of the file frame."""
+    if template.keypoints:
+        names = list(template.keypoints)
+        return names, np.array([template.keypoints[n] for n in names], float)
+    vertices = np.asarray(mesh.vertices)
+    names, points = ["bbox_center"], [mesh.bounds.mean(axis=0)]
+    for axis, label in enumerate("xyz"):
+        for sign in (1, -1):
+            names.append(f"extreme_{'+' if sign > 0 else '-'}{label}")
+            points.append(vertices[int(np.argmax(sign * vertices[:, axis]))])
+    return names, np.asarray(points, float)
+
+
+def instance_geometry(template: ObjectTemplate, dimensions: dict[str, float]) -> Geometry:
+    """The instance's geometry (a fresh object: shapes cache their own builds, mesh classes are scaled copies)."""
+    if template.shape is not None:
+        mesh, parts = shapes.object_geometry(template.shape, dimensions)
+        names, points = shapes.object_keypoints(template.shape, dimensions)
+        return Geometry(mesh, parts, names, points)
+    s = dimensions.get("scale", 1.0)
+    cls = class_geometry(template)
+    mesh = cls.mesh.copy()
+    mesh.apply_scale(s)
+    return Geometry(mesh, [s * p for p in cls.collision_parts], list(cls.keypoint_names), s * cls.keypoints)
+
+
+def nominal_dimensions(template: ObjectTemplate) -> dict[str, float]:
+    if template.shape is None:
+        return {"scale": 1.0}
+    return {k: (lo + hi) / 2 for k, (lo, hi) in sorted(template.dimensions.items())}
+
+
+def mass_kg(template: ObjectTemplate, geometry: Geometry, dimensions: dict[str, float]) -> float:
+    if template.mass_kg is not None:
+        return template.mass_kg * dimensions.get("scale", 1.0) ** 3
+    return max(geometry.mesh.volume, 1e-6) * 600.0
+
+
+def frame_offset(template: ObjectTemplate) -> list[float] | None:
+    """For mesh classes: where the object frame's origin (centre of mass) lies in the mesh file's frame."""
+    if template.mesh is None:
+        return None
+    return [round(float(c), 9) for c in class_geometry(template).centre]
+
+
+# --- symmetries and keypoint structure --------------------------------------------------------------
+
+def symmetries(template: ObjectTemplate) -> dict[str, Symmetry]:
+    """Each symmetry as a rotation about an axis through the centre of mass (object frame)."""
+    if template.mesh is not None:
+        return dict(template.symmetries)
+    return {name: Symmetry(axis=axis, angle_deg=angle) for name, (axis, angle) in shapes.SHAPES[template.shape].symmetries.items()}
+
+
+def rotation_about(axis: Vector3, angle_deg: float) -> np.ndarray:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return Rotation.from_rotvec(axis * math.radians(angle_deg)).as_matrix()
+
+
+def symmetry_permutations(template: ObjectTemplate, geometry: Geometry) -> dict[str, list[int] | str]:
+    """Symmetry name -> keypoint permutation (index i moves to perm[i]), or "continuous", found
+    geometrically on ``geometry`` (the nominal instance): each rotated keypoint must land on one."""
+    points, size = geometry.keypoints, float(np.linalg.norm(geometry.mesh.extents))
+    result: dict[str, list[int] | str] = {}
+    for name, sym in symmetries(template).items():
+        if sym.angle_deg is None:
+            result[name] = "continuous"
+            continue
+        moved = points @ rotation_about(sym.axis, sym.angle_deg).T
+        distance = np.linalg.norm(moved[:, None, :] - points[None, :, :], axis=2)
+        perm = distance.argmin(axis=1)
+        if distance.min(axis=1).max() > SYMMETRY_MATCH_TOL * size or len(set(perm.tolist())) != len(perm):
+            raise ConfigError(f"template {template.name!r}: symmetry {name!r} does not map the keypoints onto each other")
+        result[name] = [int(i) for i in perm]
+    return result
+
+
+def keypoint_skeleton(template: ObjectTemplate, names: list[str]) -> list[tuple[str, str]]:
+    if template.shape is not None:
+        return shapes.SHAPES[template.shape].skeleton(names)
+    return list(template.skeleton)
+
+
+def superquadric_parts(template: ObjectTemplate, dimensions: dict[str, float], class_fit: MeshFit | None) -> list:
+    """The instance's superquadric parts in its object frame: exact (declared) for procedural
+    shapes; for mesh classes ``class_fit`` (the class's fit at scale 1, object frame) scaled."""
+    if template.shape is not None:
+        return [Superquadric(e1, e2, tuple(scale), rotation_about((0, 0, 1), math.degrees(yaw)), np.asarray(centre))
+                for e1, e2, scale, centre, yaw in shapes.object_superquadric_parts(template.shape, dimensions)]
+    s = dimensions.get("scale", 1.0)
+    return [Superquadric(q.eps1, q.eps2, tuple(s * a for a in q.scale), q.R, s * q.t) for q in class_fit.parts]

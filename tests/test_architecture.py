@@ -1,0 +1,172 @@
+"""The package's shape: no import cycle, every module importable alone, no global state changed by
+reading a config, and the pipeline runs on any backend (here a pure-numpy one, no Blender)."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from tests.conftest import REPO, read_json
+
+PACKAGES = ("generator", "blender_addon")
+
+
+def _modules() -> dict[str, Path]:
+    found = {}
+    for package in PACKAGES:
+        for path in sorted((REPO / package).rglob("*.py")):
+            name = ".".join(path.relative_to(REPO).with_suffix("").parts)
+            found[name.removesuffix(".__init__")] = path
+    return found
+
+
+def _imported(path: Path, package: str | None) -> set[str]:
+    """Every module named by an import anywhere in the file (function-local ones too)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: from . import x, from .batch import y
+                base = ".".join([*package.split(".")[: len(package.split(".")) - node.level + 1], base]).strip(".")
+            names.add(base)
+            names.update(f"{base}.{alias.name}" for alias in node.names)
+    return names
+
+
+def test_no_import_cycle_even_through_function_local_imports():
+    modules = _modules()
+    graph = nx.DiGraph()
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        graph.add_node(name)
+        # a submodule's own packages are imported before it, by Python itself: not an edge of a cycle
+        own_packages = {".".join(name.split(".")[:k]) for k in range(1, name.count(".") + 1)}
+        graph.add_edges_from((name, target) for target in _imported(path, package)
+                             if target in modules and target != name and target not in own_packages)
+    cycles = list(nx.simple_cycles(graph))
+    assert not cycles, cycles[:5]
+
+
+def test_every_module_imports_on_its_own_in_a_fresh_interpreter():
+    def import_alone(name: str):
+        result = subprocess.run([sys.executable, "-c", f"import {name}"], cwd=REPO, capture_output=True, text=True,
+                                timeout=300)
+        return name, result.returncode, result.stderr.strip().splitlines()[-1:] if result.returncode else []
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        failed = [r for r in pool.map(import_alone, sorted(m for m in _modules() if not m.endswith("__main__"))) if r[1]]
+    assert not failed, failed
+
+
+def _module_state() -> dict[str, str]:
+    """repr of every module-level dict, list and set in the package (what a registry would be)."""
+    state = {}
+    for name, module in list(sys.modules.items()):
+        if name.split(".")[0] in PACKAGES:
+            for attr, value in vars(module).items():
+                if isinstance(value, (dict, list, set)) and not attr.startswith("__"):
+                    state[f"{name}.{attr}"] = repr(value)
+    return state
+
+
+def test_reading_and_resolving_configs_changes_no_module_state(tmp_path):
+    import trimesh
+
+    from generator.basics import ConfigError
+    from generator.config import Config, validate
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    trimesh.creation.box(extents=(0.06, 0.04, 0.03)).export(tmp_path / "widget.stl")
+    with_mesh = validate({"objects": {"mesh_paths": [str(tmp_path / "widget.stl")], "classes": {"widget": 1}},
+                          "labels": {"superquadric_max_parts": 2}}, "with mesh")
+    resolve(Config())  # everything imported and warmed up
+    before = _module_state()
+    library = resolve(with_mesh, "with mesh")
+    sample_scene_recipe(with_mesh, library, 0)
+    assert library.fit_settings.max_parts == 2
+    assert _module_state() == before
+    # the user class lives in that library only: a config naming it without its mesh path is refused
+    with pytest.raises(ConfigError, match="objects.classes: unknown template 'widget'"):
+        resolve(validate({"objects": {"classes": {"widget": 1}}}, "without mesh"), "without mesh")
+    assert resolve(Config()).fit_settings.max_parts == Config().labels.superquadric_max_parts
+
+
+class FlatBackend:
+    """A backend without Blender: objects laid on the bin floor in a grid, views rasterised with
+    the label code's own z-buffer (depth, instance map, grey shading by depth)."""
+
+    def build_and_drop(self, recipe, config, library):
+        from generator.records import PhysicsResult
+
+        poses, spacing = {}, 0.11
+        for k, inst in enumerate(recipe.objects):
+            lowest = float(library.geometry(inst.template, inst.dimensions).mesh.vertices[:, 2].min())
+            pose = np.eye(4)
+            pose[:3, 3] = (spacing * (k % 4 - 1.5), spacing * (k // 4 - 1), recipe.bin.floor_z() - lowest)
+            poses[inst.instance_id] = pose
+        self.meshes = {}
+        for inst in recipe.objects:
+            mesh = library.mesh(inst.template, inst.dimensions)
+            mesh.apply_transform(poses[inst.instance_id])
+            self.meshes[inst.instance_id] = mesh
+        return None, PhysicsResult(poses, [], [{"wave": 0, "frames": 0, "settled": True}], 0.0), 0.0
+
+    def render_views(self, scene, recipe, config, scratch_dir):
+        from generator.labels.raster import rasterize_depth, to_camera
+        from generator.records import RenderedView
+
+        for view in recipe.views:
+            w, h, K = view.intrinsics.width, view.intrinsics.height, view.intrinsics.K
+            depth = np.full((h, w), np.inf)
+            instance = np.zeros((h, w), np.uint16)
+            for instance_id, mesh in self.meshes.items():
+                z = rasterize_depth(to_camera(mesh.vertices, view.T_cam_from_world), mesh.faces, K, w, h)
+                nearer = z < depth
+                depth[nearer], instance[nearer] = z[nearer], instance_id
+            grey = np.where(np.isfinite(depth), 255 - np.clip((depth - 0.8) * 400, 0, 200), 30).astype(np.uint8)
+            yield RenderedView(view.view_id, np.repeat(grey[..., None], 3, axis=2),
+                               np.where(np.isfinite(depth), depth, 0).astype(np.float32), instance, 0.0)
+
+    def blender_version(self) -> str:
+        return "none (flat test backend)"
+
+
+def test_the_pipeline_runs_on_a_backend_without_blender(tmp_path):
+    from pycocotools import mask as mask_utils
+
+    from generator import pipeline
+    from generator.config import validate
+    from generator.datasets import validate_dataset
+    from generator.library import resolve
+    from generator.writers.images import read_instance_png
+
+    config = validate({"dataset": {"scenes": 2, "views_per_scene": 2, "seed": 3, "min_visible_pixels": 10},
+                       "camera": {"width": 96, "height": 72, "elevation_deg": [80, 90]},
+                       "objects": {"count": [4, 6], "classes": {"box": 1, "can": 1, "mug": 1}}}, "flat")
+    library = resolve(config)
+    runs = []
+    for name in ("a", "b"):
+        summary = pipeline.generate(config, library, tmp_path / name, backend=FlatBackend())
+        assert summary.scenes == 2 and summary.images == 4 and summary.annotations > 0
+        runs.append(tmp_path / name)
+    assert validate_dataset(runs[0]) == []
+    coco = read_json(runs[0] / "annotations.json")
+    assert read_json(runs[0] / "manifest.json")["blender_version"] == "none (flat test backend)"
+    images = {im["id"]: im for im in coco["images"]}
+    for ann in coco["annotations"]:
+        instance = read_instance_png(runs[0] / images[ann["image_id"]]["instance_file"])
+        assert np.array_equal(mask_utils.decode(ann["segmentation"]).astype(bool), instance == ann["instance_id"])
+    # the same config and seed, the same bytes, on any backend that is itself deterministic
+    for path in sorted(runs[0].rglob("*")):
+        if path.is_file() and path.name not in ("manifest.json", "timing.json"):
+            assert path.read_bytes() == (runs[1] / path.relative_to(runs[0])).read_bytes(), path
