@@ -396,7 +396,7 @@ def test_difficulty_mix_is_steered_and_reported(tmp_path):
     for image in coco["images"]:
         scene = read_json(tmp_path / "ds" / "scenes" / f"{image['scene_id']:06d}" / "scene.json")
         categories = [a["category_id"] for a in coco["annotations"] if a["image_id"] == image["id"]]
-        # SPEC 4: levels 4-5 exactly when an annotated class repeats
+        # docs/labels.md, "Difficulty": levels 4-5 exactly when an annotated class repeats
         assert (image["difficulty"] >= 4) == (len(set(categories)) < len(categories))
         if scene["recipe"]["target_difficulty"] <= 3:  # steered to unique classes
             assert image["difficulty"] <= 3
