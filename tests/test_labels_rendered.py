@@ -24,27 +24,32 @@ CONFIG = {
 }
 
 
-def render_by_hand(tmp_path, place) -> dict:
-    """Build the recipe's scene, put each object where ``place(recipe, instance)`` says (position,
-    wxyz quaternion), render and label it as a one-scene dataset; returns the COCO file."""
+def render_by_hand(tmp_path, place):
+    """Build the recipe's scene, put the objects where ``place(recipe, meshes)`` says ({instance_id:
+    (position, wxyz quaternion)}), render and label it as a one-scene dataset.
+
+    Returns (COCO file, poses, object-frame meshes), keyed by instance_id."""
+    import bpy
+
     from generator import pipeline
     from generator.blender import backend, compat, scene as scene_build
+    from generator.library import resolve
     from generator.recipe import sample_scene_recipe
     from generator.records import PhysicsResult
 
     config = validate(CONFIG, "hand-placed")
-    recipe = sample_scene_recipe(config, 0)
+    library = resolve(config)
+    recipe = sample_scene_recipe(config, library, 0)
     compat.reset_to_empty_scene()
-    built = backend.build_scene(recipe)
+    built = backend.build_scene(recipe, library)
+    meshes = {inst.instance_id: library.mesh(inst.template, inst.dimensions) for inst in recipe.objects}
     poses = {}
-    for inst in recipe.objects:
-        scene_build.place(built.objects[inst.instance_id], *place(recipe, inst))
-        poses[inst.instance_id] = scene_build.object_matrix_world(built.objects[inst.instance_id])
-    import bpy
-
+    for instance_id, (position, quaternion) in place(recipe, meshes).items():
+        scene_build.place(built.objects[instance_id], position, quaternion)
+        poses[instance_id] = scene_build.object_matrix_world(built.objects[instance_id])
     physics = PhysicsResult(poses, [], [], 0.0)
-    pipeline.generate_open_scene(config, recipe, bpy.context.scene, physics, tmp_path / "ds")
-    return read_json(tmp_path / "ds" / "annotations.json"), recipe, poses
+    pipeline.generate_open_scene(config, library, recipe, bpy.context.scene, physics, tmp_path / "ds", backend=backend)
+    return read_json(tmp_path / "ds" / "annotations.json"), poses, meshes
 
 
 def outline_pixels(corners_world, image) -> np.ndarray:
@@ -58,47 +63,47 @@ def outline_pixels(corners_world, image) -> np.ndarray:
 
 
 def test_two_boxes_stacked_through_a_real_render(tmp_path):
-    def extents(inst):
-        return np.ptp(inst.mesh().vertices, axis=0)
+    def order(meshes):  # the larger footprint below, the other box resting on it
+        return sorted(meshes, key=lambda i: -np.prod(np.ptp(meshes[i].vertices, axis=0)[:2]))
 
-    def place(recipe, inst):
-        bottom, top = sorted(recipe.objects, key=lambda i: -np.prod(extents(i)[:2]))
-        z = recipe.bin.floor_z() + extents(bottom)[2] / 2
-        if inst is top:
-            z += extents(bottom)[2] / 2 + extents(top)[2] / 2
-        return (0.0, 0.0, z), (1.0, 0.0, 0.0, 0.0)
+    def place(recipe, meshes):
+        bottom, top = order(meshes)
+        height = {i: np.ptp(m.vertices[:, 2]) for i, m in meshes.items()}
+        z = recipe.bin.floor_z() + height[bottom] / 2
+        upright = (1.0, 0.0, 0.0, 0.0)
+        return {bottom: ((0.0, 0.0, z), upright), top: ((0.0, 0.0, z + height[bottom] / 2 + height[top] / 2), upright)}
 
-    coco, recipe, poses = render_by_hand(tmp_path, place)
+    coco, poses, meshes = render_by_hand(tmp_path, place)
     [image] = coco["images"]
-    bottom, top = sorted(recipe.objects, key=lambda i: -np.prod(np.ptp(i.mesh().vertices, axis=0)[:2]))
+    bottom_id, top_id = order(meshes)
     corners = {}
-    for inst in (bottom, top):
-        lo, hi = inst.mesh().bounds
+    for instance_id in (bottom_id, top_id):
+        lo, hi = meshes[instance_id].bounds
         box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        corners[inst.instance_id] = box + poses[inst.instance_id][:3, 3]
+        corners[instance_id] = box + poses[instance_id][:3, 3]
     seen = {i: outline_pixels(c, image) for i, c in corners.items()}
     anns = {a["instance_id"]: a for a in coco["annotations"]}
-    assert set(anns) == {bottom.instance_id, top.instance_id}
-    a_bottom, a_top = anns[bottom.instance_id], anns[top.instance_id]
-    hidden = seen[bottom.instance_id] & seen[top.instance_id]
-    assert hidden.sum() > 100 and hidden.sum() < seen[bottom.instance_id].sum()  # a real, partial cover
+    assert set(anns) == {bottom_id, top_id}
+    a_bottom, a_top = anns[bottom_id], anns[top_id]
+    hidden = seen[bottom_id] & seen[top_id]
+    assert hidden.sum() > 100 and hidden.sum() < seen[bottom_id].sum()  # a real, partial cover
     # silhouette pixels may go either way (Cycles' first sample is jittered inside the pixel)
-    assert a_top["area"] == pytest.approx(seen[top.instance_id].sum(), rel=0.08)
+    assert a_top["area"] == pytest.approx(seen[top_id].sum(), rel=0.08)
     assert a_top["occlusion"] == 0.0 and a_top["layer"] == 0
-    assert a_bottom["occlusion"] == pytest.approx(hidden.sum() / seen[bottom.instance_id].sum(), abs=0.03)
+    assert a_bottom["occlusion"] == pytest.approx(hidden.sum() / seen[bottom_id].sum(), abs=0.03)
     assert a_bottom["layer"] == 1 and a_bottom["complete"] and a_bottom["num_fragments"] == 1
     [edge] = image["occlusion_edges"]
     assert (edge["occluder"], edge["occluded"]) == (a_top["id"], a_bottom["id"])
     # straight down, both top faces are planes of constant depth: they differ by the top box's height
-    assert edge["depth_diff"] == pytest.approx(np.ptp(top.mesh().vertices[:, 2]), abs=1e-4)
+    assert edge["depth_diff"] == pytest.approx(np.ptp(meshes[top_id].vertices[:, 2]), abs=1e-4)
     index = image["annotation_ids"]
     assert image["relation_matrix"][index.index(a_top["id"])][index.index(a_bottom["id"])] == 1
     assert image["difficulty"] == 4  # both complete, but the class (box) repeats
 
 
 def test_a_view_with_no_object_through_a_real_render(tmp_path):
-    def place(recipe, inst):  # far outside the camera's view
-        return (5.0 + inst.instance_id, 5.0, 0.5), (1.0, 0.0, 0.0, 0.0)
+    def place(recipe, meshes):  # far outside the camera's view
+        return {i: ((5.0 + i, 5.0, 0.5), (1.0, 0.0, 0.0, 0.0)) for i in meshes}
 
     coco, _, _ = render_by_hand(tmp_path, place)
     [image] = coco["images"]
