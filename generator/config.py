@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -18,11 +18,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from generator.basics import ConfigError, FloatRange, IntRange
 
 # The CC0 world HDRIs that ship inside the bpy wheel (datafiles/studiolights/world).
+MAX_OBJECTS = 999  # annotation ids are image_id * 1000 + instance_id (writers/coco.py)
 HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
 
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and infinities pass every bound check silently (NaN > 0 is False), so no field takes them
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class DatasetConfig(Section):
@@ -86,6 +88,19 @@ class CameraConfig(Section):
             raise ValueError("elevation_deg must lie in (0, 90]")
         return self
 
+    @model_validator(mode="after")
+    def _physical(self):
+        if self.distance_m[0] <= self.clip_start_m:
+            raise ValueError("distance_m must be larger than clip_start_m (the camera would clip the bin)")
+        if self.clip_end_m <= self.distance_m[1]:
+            raise ValueError("clip_end_m must be larger than distance_m (the camera would clip the bin)")
+        if not (-720 <= self.azimuth_deg[0] and self.azimuth_deg[1] <= 720):
+            raise ValueError("azimuth_deg must lie in [-720, 720]")
+        for key, value, size in (("cx", self.cx, self.width), ("cy", self.cy, self.height)):
+            if value is not None and not 0 <= value <= size:
+                raise ValueError(f"{key} must lie inside the image, in [0, {size}]")
+        return self
+
 
 class BinConfig(Section):
     """A small load carrier; defaults are a standard 600 x 400 mm euro container."""
@@ -97,7 +112,8 @@ class BinConfig(Section):
     floor_thickness_m: float = Field(0.006, gt=0.001, le=0.05, description="floor thickness")
     draft_angle_deg: float = Field(2.0, ge=0, le=10, description="wall draft: the bin narrows towards the floor")
     corner_radius_m: float = Field(0.03, ge=0, description="outer corner radius seen from above")
-    color: tuple[float, float, float] = Field((0.62, 0.04, 0.03), description="linear RGB base colour")
+    color: tuple[Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)],
+                 Annotated[float, Field(ge=0, le=1)]] = Field((0.62, 0.04, 0.03), description="linear RGB base colour, 0-1")
     roughness: float = Field(0.45, ge=0, le=1, description="surface roughness (polypropylene)")
     template_blend: str | None = Field(
         None, description="an authored scene (.blend saved by the add-on's 'Save scene template', with its "
@@ -128,7 +144,7 @@ class ObjectsConfig(Section):
         description="template name -> sampling weight (templates/objects/<name>.yaml)",
     )
     waves: int = Field(1, ge=1, le=10, description="drop the objects in this many successive waves")
-    spawn_gap_m: float = Field(0.03, ge=0, description="clearance above the rim (or pile) where spawning starts")
+    spawn_gap_m: float = Field(0.03, ge=0, le=2, description="clearance above the rim (or pile) where spawning starts")
     difficulty_mix: dict[int, float] | None = Field(
         None, description="target share of scenes per difficulty level 1-5 (e.g. {1: 0.2, ..., 5: 0.2}); when set, "
                           "each scene's object count, duplicates and drop height are steered to its target level "
@@ -146,6 +162,8 @@ class ObjectsConfig(Section):
     def _consistent(self):
         if self.count[0] < 1:
             raise ValueError("count must be at least 1: an empty bin has nothing to label")
+        if self.count[1] > MAX_OBJECTS:
+            raise ValueError(f"count must be at most {MAX_OBJECTS} (annotation ids hold up to {MAX_OBJECTS} instances per view)")
         if not self.classes:
             raise ValueError("classes must name at least one template")
         for name, weight in self.classes.items():
@@ -186,6 +204,19 @@ class LightingConfig(Section):
         description="world HDRIs (names of the CC0 studio lights shipped in the bpy wheel)",
     )
     hdri_strength: FloatRange = Field((0.3, 1.0), description="world strength")
+
+    @model_validator(mode="after")
+    def _physical(self):
+        if self.area_lights[0] < 0 or self.area_lights[1] > 16:
+            raise ValueError("area_lights must lie in [0, 16]")
+        for key in ("area_power_w", "area_size_m", "area_height_m"):
+            if getattr(self, key)[0] <= 0:
+                raise ValueError(f"{key} must be positive")
+        if self.hdri_strength[0] < 0:
+            raise ValueError("hdri_strength must be >= 0")
+        if self.area_lights[1] == 0 and self.hdri_strength[1] == 0:
+            raise ValueError("no area light and a dark world: every image would be black")
+        return self
 
     @model_validator(mode="after")
     def _known_hdris(self):
@@ -298,7 +329,9 @@ def _describe(exc: ValidationError) -> str:
     if message.startswith("Value error, "):
         message = message[len("Value error, "):]
     more = f" (and {exc.error_count() - 1} more problem(s))" if exc.error_count() > 1 else ""
-    return f"{loc}: {message}, got {first.get('input')!r}{more}"
+    given = first.get("input")
+    got = "" if isinstance(given, dict) else f", got {given!r}"  # a section's own check names its keys itself
+    return f"{loc}: {message}{got}{more}"
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:

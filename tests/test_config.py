@@ -31,6 +31,23 @@ def write(tmp_path, data) -> str:
     ({"render": {"denoiser": "optix"}}, "render.denoiser", "openimagedenoise"),
     ({"lighting": {"hdri": ["moon"]}}, "lighting", "unknown HDRI 'moon'"),
     ({"bin": {"corner_radius_m": 0.5}}, "bin", "corner_radius_m"),
+    # values that once passed and corrupted a dataset: NaN, infinities, negatives, impossible ranges
+    ({"camera": {"cx": float("nan")}}, "camera.cx", "finite number"),
+    ({"camera": {"cy": -3.0}}, "camera", "cy must lie inside the image"),
+    ({"camera": {"distance_m": [-1.0, 1.0]}}, "camera", "distance_m must be larger than clip_start_m"),
+    ({"camera": {"azimuth_deg": [0.0, float("inf")]}}, "camera.azimuth_deg.1", "finite number"),
+    ({"camera": {"clip_start_m": 0.5, "clip_end_m": 0.1}}, "camera", "clip_end_m must be larger than distance_m"),
+    ({"camera": {"clip_end_m": 1.0}}, "camera", "clip_end_m must be larger than distance_m"),
+    ({"objects": {"spawn_gap_m": float("inf")}}, "objects.spawn_gap_m", "finite number"),
+    ({"objects": {"classes": {"box": float("nan")}}}, "objects.classes.box", "finite number"),
+    ({"objects": {"classes": {"box": float("inf")}}}, "objects.classes.box", "finite number"),
+    ({"objects": {"count": [1, 1000]}}, "objects", "count must be at most 999"),
+    ({"bin": {"color": [0.5, float("nan"), 0.1]}}, "bin.color.1", "finite number"),
+    ({"bin": {"color": [1.5, 0.2, 0.1]}}, "bin.color.0", "less than or equal to 1"),
+    ({"lighting": {"area_power_w": [-10.0, 5.0]}}, "lighting", "area_power_w must be positive"),
+    ({"lighting": {"area_lights": [-1, 2]}}, "lighting", "area_lights must lie in [0, 16]"),
+    ({"lighting": {"area_lights": [0, 0], "hdri_strength": [0.0, 0.0]}}, "lighting", "every image would be black"),
+    ({"physics": {"friction": float("nan")}}, "physics.friction", "finite number"),
 ])
 def test_bad_config_names_file_key_and_problem(tmp_path, data, key, expected):
     path = write(tmp_path, data)

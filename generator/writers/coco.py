@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from generator import object_geometry
+from generator.config import MAX_OBJECTS
 from generator.labels.annotate import ViewLabels
 from generator.labels.superquadrics import canonical, fit_quality
 from generator.library import Library
@@ -13,7 +14,7 @@ from generator.recipe import SceneRecipe, View
 from generator.records import rounded
 
 MAX_VIEWS_PER_SCENE = 1000
-MAX_INSTANCES_PER_VIEW = 1000
+MAX_INSTANCES_PER_VIEW = MAX_OBJECTS + 1  # instance ids run from 1 to MAX_OBJECTS
 
 
 def image_id(scene_id: int, view_id: int) -> int:
