@@ -21,6 +21,7 @@ from generator import meshes, object_geometry
 from generator.basics import ConfigError
 from generator.config import Config
 from generator.labels.superquadric_fit import FitSettings, MeshFit, cached_mesh_fit
+from generator.labels.superquadrics import EPS_RANGE, canonical
 from generator.object_geometry import Geometry
 from generator.scene_template import SceneTemplate, load_scene_template
 from generator.template_schema import ObjectTemplate, parse_template, read_yaml, shipped_templates
@@ -91,6 +92,16 @@ class Library:
     def symmetry_permutations(self, name: str) -> dict[str, list[int] | str]:
         return object_geometry.symmetry_permutations(self.template(name), self.nominal_geometry(name))
 
+    def check_fit(self, name: str) -> None:
+        """Refuse a mesh class whose fitted superquadrics cannot be labelled (in one line naming the file)."""
+        parts = [canonical(p) for p in self.class_fit(name).parts]
+        for part in parts:
+            values = [part.eps1, part.eps2, *part.scale]
+            if not (np.all(np.isfinite(values)) and all(EPS_RANGE[0] <= e <= EPS_RANGE[1] for e in (part.eps1, part.eps2))
+                    and min(part.scale) > 0):
+                raise ConfigError(f"{object_geometry.mesh_file(self.template(name))}: superquadric fit failed "
+                                  f"(part eps1 {part.eps1:.3g}, eps2 {part.eps2:.3g}, scale {part.scale})")
+
     def class_fit(self, name: str) -> MeshFit:
         """A mesh class's fitted superquadric parts at scale 1, in its object frame."""
         if name not in self._fits:
@@ -124,6 +135,8 @@ def resolve(config: Config, source: str = "config") -> Library:
     library = Library(templates, tuple(user), scene, fit)
     for name in user:
         library.symmetry_permutations(name)  # a symmetry that maps no keypoint onto another is an error now
+    for name in sorted(set(user) & set(config.objects.classes)):
+        library.check_fit(name)  # a fit that fails would otherwise surface only when annotations.json is written
     return library
 
 

@@ -80,6 +80,21 @@ def test_duality_keeps_eps2_below_one_and_stays_close_to_the_surface():
     assert canonical(label).to_record() == label.to_record()
 
 
+@pytest.mark.parametrize("eps2", [2.0, 2.6])  # 2.6: a fit beyond the range, clamped to 2 first
+def test_the_dual_of_a_diamond_section_is_a_square_inside_the_exponent_range(eps2):
+    """eps2 = 2 is a square section turned by 45 degrees; its dual must stay a valid label (it once
+    came out as eps2 = 0, and every fit-quality figure divided by zero)."""
+    diamond = Superquadric(0.1, eps2, (0.04, 0.04, 0.06))
+    label = canonical(diamond)
+    assert label.eps2 == pytest.approx(0.1) and label.eps1 == pytest.approx(0.1)
+    # the square's half side is the diamond's half diagonal over sqrt(2)
+    assert label.scale[0] == pytest.approx(label.scale[1]) == pytest.approx(0.04 / np.sqrt(2), rel=1e-6)
+    prism = trimesh.creation.box(extents=(0.08 / np.sqrt(2), 0.08 / np.sqrt(2), 0.12))
+    prism.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 4, [0, 0, 1]))
+    quality = fit_quality(prism, [label])
+    assert np.isfinite(list(quality.values())).all() and quality["chamfer_l1_m"] < 0.001
+
+
 @pytest.mark.parametrize("name, median_m, p95_m", [("box", 1e-4, 0.002), ("can", 3e-4, 0.0015),
                                                    ("fruit", 3e-4, 0.0005)])
 def test_single_part_templates_are_exact(name, median_m, p95_m):

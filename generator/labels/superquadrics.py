@@ -131,7 +131,7 @@ def canonical(sq: Superquadric) -> Superquadric:
     R = np.asarray(sq.R, float)
     if e2 > 1 and _close(a[0], a[1]):
         mean = (a[0] + a[1]) / 2 * duality_scale_factor(e2)
-        e2 = 2 - e2
+        e2 = max(2 - e2, EPS_RANGE[0])  # the dual of eps2 = 2 is a square section: as sharp as the range allows
         a = np.array([mean, mean, a[2]])
         R = R @ _rot_z(math.pi / 4)
     if _close(e1, e2):
