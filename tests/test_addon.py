@@ -4,6 +4,7 @@ they made, unregister cleanly. Real bpy, real Bullet, real Cycles."""
 from __future__ import annotations
 
 import sys
+import time
 import tomllib
 import zipfile
 
@@ -104,7 +105,20 @@ def test_the_ui_scene_equals_the_headless_scene_and_renders_with_labels(addon, t
     recipe = sample_scene_recipe(config, resolve(config), 0)
     assert len(_objects_by_role("object")) == len(recipe.objects) and len(_objects_by_role("bin")) == 1
     assert bpy.ops.binsynth.drop_objects() == {"FINISHED"}
-    ui_poses = {o["binsynth_instance"]: np.array(o.matrix_world) for o in _objects_by_role("object").values()}
+    objects = {o["binsynth_instance"]: o for o in _objects_by_role("object").values()}
+    ui_poses = {i: np.array(o.matrix_world) for i, o in objects.items()}
+
+    # one object moved by hand after the drop: 3 cm along x and turned 30 degrees about z
+    from mathutils import Matrix
+
+    moved = min(objects)
+    c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    by_hand = dict(ui_poses)
+    by_hand[moved] = ui_poses[moved].copy()
+    by_hand[moved][:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ui_poses[moved][:3, :3]
+    by_hand[moved][:3, 3] += [0.03, 0.0, 0.0]
+
+    objects[moved].matrix_world = Matrix(by_hand[moved].tolist())
 
     assert bpy.ops.binsynth.add_camera() == {"FINISHED"}
     camera = bpy.context.scene.camera
@@ -114,9 +128,16 @@ def test_the_ui_scene_equals_the_headless_scene_and_renders_with_labels(addon, t
     coco = read_json(out / "annotations.json")
     assert len(coco["images"]) == 1 and coco["annotations"]
     assert {a["instance_id"] for a in coco["annotations"]} <= set(ui_poses)
+    # labelled where they are: the moved object at its new pose, the others where they fell
     scene_record = read_json(out / "scenes" / "000000" / "scene.json")
+    assert {o["instance_id"] for o in scene_record["objects"]} == set(by_hand)
     for obj in scene_record["objects"]:
-        assert np.allclose(obj["T_world_from_object"], ui_poses[obj["instance_id"]], atol=1e-6)
+        assert np.allclose(obj["T_world_from_object"], by_hand[obj["instance_id"]], atol=1e-6)
+    T_cam_from_world = np.array(coco["images"][0]["camera"]["T_cam_from_world"])
+    for ann in coco["annotations"]:
+        expected = T_cam_from_world @ by_hand[ann["instance_id"]]
+        assert np.allclose(ann["pose"]["R"], expected[:3, :3], atol=1e-5)
+        assert np.allclose(ann["pose"]["t"], expected[:3, 3], atol=1e-5)
 
     assert bpy.ops.binsynth.preview_labels() == {"FINISHED"}
     assert "binsynth preview" in bpy.data.images and list((out / "previews").glob("*.png"))
@@ -144,14 +165,30 @@ def test_batch_cancel_stops_the_process_and_keeps_a_resumable_output(addon, tmp_
     module, config = addon
     settings = bpy.context.scene.binsynth
     settings.dataset.scenes = 50
-    job = module.batch.BatchJob(module.schema_props.to_raw(settings), tmp_path / "out")
+    out = tmp_path / "out"
+    job = module.batch.BatchJob(module.schema_props.to_raw(settings), out)
     try:
-        assert not job.finished()
+        # cancel once a scene is finished, so that there is an output to keep
+        deadline = time.monotonic() + 300
+        while job.done_scenes() < 1 and not job.finished() and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert job.done_scenes() >= 1 and not job.finished(), job.error()
         job.cancel()
         assert job.finished() and job.cancelled and job.error() is None
     finally:
         job.close()
     assert not job.config_file.exists()
+    # the same run can resume: its run record matches the saved config, finished scenes are whole
+    import generator
+    from generator.config import load_config
+    from generator.writers import layout
+
+    finished = [d for d in (out / "scenes").iterdir() if not d.name.endswith(layout.PARTIAL_SUFFIX)]
+    assert finished and all((d / "scene.json").is_file() for d in finished)
+    run = layout.run_record(load_config(out / "config.yaml").to_dict(), layout.Shard(0, 1), generator.__version__)
+    layout.prepare_output_dir(out, False, run)  # refuses (raises) an output of another run
+    assert not list((out / "scenes").glob("*" + layout.PARTIAL_SUFFIX))
+    assert sorted((out / "scenes").iterdir()) == sorted(finished)
 
 
 def test_extension_zip_holds_a_valid_manifest_the_generator_and_the_add_on(tmp_path):
@@ -212,10 +249,14 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
     generate_dataset(headless, out)
     scene = read_json(out / "scenes" / "000000" / "scene.json")
     assert scene["objects"], scene["removed"]
-    (lo_x, lo_y, _), (hi_x, hi_y, _) = template.spawn_box
+    # inside the authored tray, by its own mesh: straight below each centre of mass the first
+    # surface of the tray is its floor or an inner wall, not the rim's top or nothing
+    placed_tray = tray.copy()
+    placed_tray.apply_translation((0.4, -0.1, 0.0))
     for obj in scene["objects"]:
-        x, y, z = np.array(obj["T_world_from_object"])[:3, 3]
-        assert lo_x < x < hi_x and lo_y < y < hi_y and 0.008 < z < 0.12  # inside the authored tray
+        centre = np.array(obj["T_world_from_object"])[:3, 3]
+        below, _, _ = placed_tray.ray.intersects_location([centre], [[0.0, 0.0, -1.0]], multiple_hits=False)
+        assert len(below) == 1 and below[0, 2] < 0.12 - 0.001, (obj["instance_id"], below)
     coco = read_json(out / "annotations.json")
     T_cam_from_world = np.array(coco["images"][0]["camera"]["T_cam_from_world"])
     assert np.allclose(np.linalg.inv(T_cam_from_world), template.cameras[0], atol=1e-6)
