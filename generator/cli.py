@@ -10,10 +10,13 @@ import yaml
 
 from generator.basics import ConfigError
 from generator.config import describe_defaults, load_config
-from generator.datasets import DatasetError
 from generator.library import resolve
 from generator.records import SceneError
-from generator.writers.layout import OutputError, Shard
+from generator.writers.layout import DatasetError, OutputError, Shard
+
+
+# commands that read datasets or predictions given to them (they may be damaged or hand-edited)
+READS_USER_RECORDS = ("preview", "evaluate", "evaluate-poses", "export", "merge", "report", "validate")
 
 
 class UsageError(ValueError):
@@ -22,7 +25,8 @@ class UsageError(ValueError):
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="binsynth", description="Synthetic bin-picking datasets from Blender.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    # the metavar lists the public commands: the internal 'worker' stays out of --help
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands")
 
     gen = sub.add_parser("generate", help="render a dataset from a YAML config")
     gen.add_argument("--config", required=True, type=Path, help="YAML file (see render_configs/)")
@@ -144,8 +148,6 @@ def _export(args) -> int:
 
     if not (args.dataset / "annotations.json").is_file():
         raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
-    if args.out.exists() and any(args.out.iterdir()):
-        raise UsageError(f"output directory {args.out} is not empty")
     counts = export_bop(args.dataset, args.out)
     print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
     return 0
@@ -252,14 +254,21 @@ def _validate(args) -> int:
 
 
 def _read_json(path: Path, what: str):
-    import json
+    from generator.writers.layout import read_json
 
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return read_json(path)
+    except DatasetError as exc:
+        raise UsageError(f"{what}: {exc}") from None
+
+
+def _read_yaml(path: Path, what: str):
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise UsageError(f"{what} {path} not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{what} {path} is not valid JSON ({exc})") from None
+        raise UsageError(f"{what} {path}: not found") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise UsageError(f"{what} {path}: not a readable YAML file ({type(exc).__name__})") from None
 
 
 def _preview(args) -> int:
@@ -282,7 +291,7 @@ def _evaluate(args) -> int:
         if args.iou_type == "keypoints":
             from generator.evaluate.poses import keypoint_ap, keypoint_sigmas
 
-            overrides = yaml.safe_load(args.kpt_sigmas.read_text(encoding="utf-8")) if args.kpt_sigmas else None
+            overrides = _read_yaml(args.kpt_sigmas, "--kpt-sigmas") if args.kpt_sigmas else None
             result = keypoint_ap(gt, predictions, keypoint_sigmas(gt, overrides))
             print(f"keypoint OKS AP {result['AP']:.4f} " + " ".join(
                 f"{name}={ap:.3f}" for name, ap in sorted(result["per_category"].items())))
@@ -354,12 +363,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"binsynth: config error: {exc}", file=sys.stderr)
         return 2
     except (OutputError, SceneError, UsageError, DatasetError) as exc:
-        print(f"binsynth: error: {exc}", file=sys.stderr)
+        print(f"binsynth: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a disk that is full, a folder not writable, a file that vanished
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"binsynth: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
+    except (KeyError, TypeError, IndexError, ValueError) as exc:
+        if args.command not in READS_USER_RECORDS:
+            raise  # a bug of binsynth's own: keep its traceback
+        # records or predictions of the wrong shape, in files a user hands to the command
+        print(f"binsynth: error: {args.command}: malformed input ({type(exc).__name__}: {_one_line(exc)})",
+              file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("binsynth: interrupted; finished scenes are kept: run the same command again to finish",
               file=sys.stderr)
         return 130
+
+
+def _one_line(exc: Exception) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 if __name__ == "__main__":

@@ -341,6 +341,8 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{source}: config file not found") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{source}: not a text file (a YAML config is UTF-8 text)") from None
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read config ({exc.strerror})") from None
     try:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from pathlib import Path
@@ -15,10 +14,9 @@ from generator.config import validate
 from generator.library import resolve
 from generator.writers import layout
 from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.writers.layout import DatasetError
 
-
-class DatasetError(RuntimeError):
-    """Shards that cannot be merged, or a dataset that cannot be read."""
+BLANK_RGB_SPREAD = 2  # an RGB view whose pixel values span at most this is blank (a failed render)
 
 
 def _run(shard_dir: Path) -> dict:
@@ -44,6 +42,10 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
 
     if not shard_dirs:
         raise DatasetError("merge needs at least one shard directory")
+    for shard_dir in shard_dirs:
+        target, shard = out.resolve(), shard_dir.resolve()
+        if target.is_relative_to(shard) or shard.is_relative_to(target):
+            raise DatasetError(f"{out}: the merged dataset cannot be a shard, or hold one, or lie inside one ({shard_dir})")
     runs = [_run(d) for d in shard_dirs]
     first = runs[0]
     for shard_dir, run in zip(shard_dirs[1:], runs[1:]):
@@ -70,6 +72,9 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
     except ConfigError as exc:
         raise DatasetError(str(exc)) from None
     missing = sorted(set(range(config.dataset.scenes)) - set(owner))
+    records = [layout.read_scene_record(owner[i], i) for i in sorted(owner)]
+    for image in (im for record in records for im in record["images"]):
+        record_files(owner[image["scene_id"]], image)  # a record naming a file outside its shard is not merged
 
     merged_shard = layout.Shard(0, 1)
     run = layout.run_record(first["config"], merged_shard, first["binsynth_version"])
@@ -78,9 +83,8 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
         name = layout.scene_dir_name(scene_id)
         _link_or_copy_tree(owner[scene_id] / layout.SCENES / name, out / layout.SCENES / name)
     shutil.copy2(shard_dirs[0] / layout.CONFIG, out / layout.CONFIG)
-    blender = json.loads((shard_dirs[0] / layout.MANIFEST).read_text(encoding="utf-8"))["blender_version"] \
+    blender = layout.read_json(shard_dirs[0] / layout.MANIFEST).get("blender_version", "unknown") \
         if (shard_dirs[0] / layout.MANIFEST).is_file() else "unknown"
-    records = [layout.read_scene_record(out, i) for i in sorted(owner)]
     pipeline.finalize(out, config, library, records, blender, pipeline.StageTimes(), merged_shard,
                       extra={"merged_from": [str(d) for d in shard_dirs], "missing_scenes": missing})
     return {"scenes": len(owner), "missing": missing}
@@ -101,65 +105,95 @@ def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
     return points
 
 
+def record_files(root: Path, image: dict) -> tuple[Path, Path, Path]:
+    """(rgb, depth, instance) files of an image record, each checked to lie inside the dataset."""
+    return tuple(layout.dataset_file(root, image.get(key)) for key in ("file_name", "depth_file", "instance_file"))
+
+
 def validate_dataset(root: Path) -> list[str]:
-    """Every problem found (files present and decodable, ids consistent, SPEC invariants); [] if none."""
+    """Every problem found (files present and decodable, ids consistent, records agreeing, label
+    invariants of docs/labels.md); [] if none. A damaged dataset gives problems, never an exception."""
     problems: list[str] = []
     for name in (layout.MARKER, layout.RUN, layout.CONFIG, layout.MANIFEST, layout.ANNOTATIONS):
         if not (root / name).is_file():
             problems.append(f"{name}: missing")
     try:
-        coco = json.loads((root / layout.ANNOTATIONS).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        return problems + [f"{layout.ANNOTATIONS}: unreadable ({exc.__class__.__name__}: {exc})"]
+        coco = layout.read_json(root / layout.ANNOTATIONS)
+        images = {im["id"]: im for im in coco["images"]}
+        annotations = list(coco["annotations"])
+        categories = {c["id"] for c in coco["categories"]}
+    except DatasetError as exc:
+        return problems + [str(exc)]
+    except (KeyError, TypeError) as exc:
+        return problems + [f"{layout.ANNOTATIONS}: not a COCO dataset ({type(exc).__name__}: {exc})"]
     for partial in (root / layout.SCENES).glob("*" + layout.PARTIAL_SUFFIX):
         problems.append(f"{partial.relative_to(root)}: unfinished scene left behind")
-
-    images = {im["id"]: im for im in coco.get("images", [])}
-    if len(images) != len(coco.get("images", [])):
+    if len(images) != len(coco["images"]):
         problems.append("images: duplicate ids")
-    ann_ids = [a["id"] for a in coco.get("annotations", [])]
-    if len(set(ann_ids)) != len(ann_ids):
-        problems.append("annotations: duplicate ids")
-    categories = {c["id"] for c in coco.get("categories", [])}
+    ann_ids = [a.get("id") for a in annotations if isinstance(a, dict)]
+    if len(set(ann_ids)) != len(annotations):
+        problems.append("annotations: duplicate or missing ids")
     by_image: dict[int, list] = {}
-    for ann in coco.get("annotations", []):
-        if ann["image_id"] not in images:
-            problems.append(f"annotation {ann['id']}: unknown image_id {ann['image_id']}")
-            continue
-        if ann["category_id"] not in categories:
-            problems.append(f"annotation {ann['id']}: unknown category_id {ann['category_id']}")
-        by_image.setdefault(ann["image_id"], []).append(ann)
+    for ann in annotations:
+        try:
+            if ann["image_id"] not in images:
+                problems.append(f"annotation {ann['id']}: unknown image_id {ann['image_id']}")
+                continue
+            if ann["category_id"] not in categories:
+                problems.append(f"annotation {ann['id']}: unknown category_id {ann['category_id']}")
+            by_image.setdefault(ann["image_id"], []).append(ann)
+        except (KeyError, TypeError) as exc:
+            problems.append(f"annotation {ann.get('id') if isinstance(ann, dict) else ann!r}: malformed ({exc})")
 
     scene_ids = set()
     for image in images.values():
-        scene_ids.add(image["scene_id"])
-        problems += _check_image(root, image, by_image.get(image["id"], []))
-    for scene_id in sorted(scene_ids):
         try:
-            record = layout.read_scene_record(root, scene_id)
-        except (OSError, ValueError):
-            problems.append(f"scene {scene_id}: {layout.SCENE_RECORD} missing or unreadable")
-            continue
-        listed = sorted(a["id"] for a in record["annotations"])
-        present = sorted(a["id"] for im in record["images"] for a in by_image.get(im["id"], []))
-        if listed != present:
-            problems.append(f"scene {scene_id}: annotations differ between {layout.SCENE_RECORD} and "
-                            f"{layout.ANNOTATIONS}")
+            scene_ids.add(image["scene_id"])
+            problems += _check_image(root, image, by_image.get(image["id"], []))
+        except DatasetError as exc:
+            problems.append(f"image {image.get('id')}: {exc}")
+        except (KeyError, TypeError, ValueError) as exc:
+            problems.append(f"image {image.get('id')}: malformed record ({type(exc).__name__}: {exc})")
+    for scene_id in sorted(scene_ids, key=str):
+        try:
+            problems += _check_scene_record(root, scene_id, images, by_image)
+        except DatasetError as exc:
+            problems.append(f"scene {scene_id}: {exc}")
+        except (KeyError, TypeError, ValueError) as exc:
+            problems.append(f"scene {scene_id}: malformed {layout.SCENE_RECORD} ({type(exc).__name__}: {exc})")
+    return problems
+
+
+def _check_scene_record(root: Path, scene_id: int, images: dict, by_image: dict) -> list[str]:
+    """The scene record agrees with annotations.json, its poses are finite rigid transforms."""
+    record = layout.read_scene_record(root, scene_id)
+    problems = []
+    listed = {im["id"]: im for im in record["images"]}
+    if listed != {i: im for i, im in images.items() if im["scene_id"] == scene_id}:
+        problems.append(f"scene {scene_id}: images differ between {layout.SCENE_RECORD} and {layout.ANNOTATIONS}")
+    in_coco = {a["id"]: a for i in listed for a in by_image.get(i, [])}
+    if {a["id"]: a for a in record["annotations"]} != in_coco:
+        problems.append(f"scene {scene_id}: annotations differ between {layout.SCENE_RECORD} and {layout.ANNOTATIONS}")
+    for obj in record["objects"]:
+        T = np.asarray(obj["T_world_from_object"], dtype=float)
+        if T.shape != (4, 4) or not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5):
+            problems.append(f"scene {scene_id}: object {obj['instance_id']} has no finite rigid pose")
     return problems
 
 
 def _check_image(root: Path, image: dict, annotations: list[dict]) -> list[str]:
     label = f"image {image['id']}"
     shape = (image["height"], image["width"])
+    rgb_file, depth_file, instance_file = record_files(root, image)
     try:
-        rgb = read_rgb_png(root / image["file_name"])
-        depth = read_depth_exr(root / image["depth_file"])
-        instance = read_instance_png(root / image["instance_file"])
-    except Exception as exc:  # any decoder failure is a problem to report, not a crash
-        return [f"{label}: a file is missing or does not decode ({exc.__class__.__name__})"]
+        rgb, depth, instance = read_rgb_png(rgb_file), read_depth_exr(depth_file), read_instance_png(instance_file)
+    except DatasetError as exc:
+        return [f"{label}: {exc}"]
     problems = []
-    if rgb is None or instance is None or rgb.shape[:2] != shape or depth.shape != shape or instance.shape != shape:
-        return [f"{label}: image files missing, undecodable or not {shape[1]}x{shape[0]}"]
+    if rgb.shape[:2] != shape or depth.shape != shape or instance.shape != shape:
+        return [f"{label}: image files are not {shape[1]}x{shape[0]}"]
+    if int(rgb.max()) - int(rgb.min()) <= BLANK_RGB_SPREAD:
+        problems.append(f"{label}: the RGB image is blank (one colour everywhere)")
     if not np.isfinite(depth).all() or (depth < 0).any():
         problems.append(f"{label}: depth has negative or non-finite values")
     for ann in annotations:

@@ -104,7 +104,8 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     view = recipe.views[rendered.view_id]
     start = time.perf_counter()
     meshes, bin_mesh, objects = geometry
-    masks = view_masks(rendered.instance_map, meshes, bin_mesh, view.intrinsics.K, view.T_cam_from_world)
+    masks = view_masks(rendered.instance_map, meshes, bin_mesh, view.intrinsics.K, view.T_cam_from_world,
+                       depth=rendered.depth)
     labels = label_view(rendered.instance_map, rendered.depth, masks, objects, view.intrinsics.K,
                         view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels)
     files = layout.view_files(recipe.scene_id, view.view_id)

@@ -9,7 +9,6 @@ Units follow BOP: millimetres for translations and models, depth PNGs in units o
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from pycocotools import mask as mask_utils
 
 from generator import object_geometry
 from generator.labels.raster import rasterize_depth
+from generator.datasets import record_files
 from generator.library import resolve
 from generator.template_schema import ObjectTemplate
 from generator.writers import atomic, layout
@@ -67,10 +67,15 @@ def _bbox(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
 
 
 def export_bop(root: Path, out: Path) -> dict:
-    """Write the BOP layout of the dataset at ``root`` into ``out``; returns counts."""
-    library = resolve(layout.load_dataset_config(root), str(root / layout.CONFIG))
+    """Write the BOP layout of the dataset at ``root`` into the new directory ``out`` (it appears
+    only when complete); returns counts."""
+    with layout.new_output_dir(out) as staging:
+        return _write_bop(root, staging)
 
-    coco = json.loads((root / layout.ANNOTATIONS).read_text(encoding="utf-8"))
+
+def _write_bop(root: Path, out: Path) -> dict:
+    library = resolve(layout.load_dataset_config(root), str(root / layout.CONFIG))
+    coco = layout.read_json(root / layout.ANNOTATIONS)
     categories = {c["id"]: c for c in coco["categories"]}
     by_image: dict[int, list] = {}
     for ann in coco["annotations"]:
@@ -115,8 +120,9 @@ def export_bop(root: Path, out: Path) -> dict:
             scene_camera[view] = {"cam_K": K.reshape(-1).tolist(), "cam_R_w2c": T[:3, :3].reshape(-1).tolist(),
                                   "cam_t_w2c": (T[:3, 3] * 1000.0).tolist(), "depth_scale": DEPTH_SCALE_MM}
             stem = f"{image['view_id']:06d}"
-            write_rgb_png(scene_dir / "rgb" / f"{stem}.png", read_rgb_png(root / image["file_name"]))
-            depth = read_depth_exr(root / image["depth_file"])
+            rgb_file, depth_file, _ = record_files(root, image)
+            write_rgb_png(scene_dir / "rgb" / f"{stem}.png", read_rgb_png(rgb_file))
+            depth = read_depth_exr(depth_file)
             _png(scene_dir / "depth" / f"{stem}.png",
                  np.clip(np.round(depth * 1000.0 / DEPTH_SCALE_MM), 0, 65535).astype(np.uint16))
             # enlarged canvas (3x) so px_count_all and bbox_obj include what the image border cuts off

@@ -9,6 +9,7 @@ import numpy as np
 import OpenEXR
 
 from generator.writers.atomic import write_bytes, write_via_temp
+from generator.writers.layout import DatasetError
 
 DEPTH_CHANNEL = "Y"  # a single luminance channel: OpenCV and Blender read it as a grey image
 
@@ -36,13 +37,27 @@ def write_depth_exr(path: Path, depth: np.ndarray) -> None:
 
 
 def read_depth_exr(path: Path) -> np.ndarray:
-    with OpenEXR.File(str(path)) as exr:
-        return np.asarray(exr.channels()[DEPTH_CHANNEL].pixels, dtype=np.float32)
+    if not Path(path).is_file():
+        raise DatasetError(f"{path}: missing")
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            return np.asarray(exr.channels()[DEPTH_CHANNEL].pixels, dtype=np.float32)
+    except Exception as exc:  # OpenEXR raises several kinds for damaged files
+        raise DatasetError(f"{path}: not a readable depth EXR ({type(exc).__name__})") from None
+
+
+def _read_png(path: Path, flags: int) -> np.ndarray:
+    if not Path(path).is_file():
+        raise DatasetError(f"{path}: missing")
+    image = cv2.imread(str(path), flags)
+    if image is None:  # OpenCV's answer for a file it cannot decode
+        raise DatasetError(f"{path}: not a readable PNG")
+    return image
 
 
 def read_instance_png(path: Path) -> np.ndarray:
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    return _read_png(path, cv2.IMREAD_UNCHANGED)
 
 
 def read_rgb_png(path: Path) -> np.ndarray:
-    return cv2.imread(str(path), cv2.IMREAD_COLOR)[..., ::-1]
+    return _read_png(path, cv2.IMREAD_COLOR)[..., ::-1]

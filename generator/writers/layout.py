@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 from generator.writers import atomic
 
@@ -22,6 +25,67 @@ PARTIAL_SUFFIX = ".partial"
 
 class OutputError(RuntimeError):
     """The output directory cannot be used."""
+
+
+class DatasetError(RuntimeError):
+    """A dataset that cannot be read (a file missing or damaged, a path leaving it), or shards that
+    cannot be merged; the message is one line naming the file."""
+
+
+def read_json(path: Path):
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"), parse_constant=_refuse_constant)
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (ValueError, RecursionError) as exc:  # also cut short, binary or absurdly nested
+        raise DatasetError(f"{path}: not valid JSON ({str(exc).splitlines()[0][:120] or type(exc).__name__})") from None
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def dataset_file(root: Path, relative) -> Path:
+    """The file a dataset record names (relative to the dataset root); a path that leaves the
+    dataset, absolute or through ``..`` or a link, is refused."""
+    root = Path(root)
+    if not isinstance(relative, str) or not relative or Path(relative).is_absolute():
+        raise DatasetError(f"{root}: a record names the file {relative!r}, which is not a path inside the dataset")
+    path = root / relative
+    if not path.resolve().is_relative_to(root.resolve()):
+        raise DatasetError(f"{root}: a record names the file {relative!r}, which lies outside the dataset")
+    return path
+
+
+@contextlib.contextmanager
+def new_output_dir(out: Path, replaces: str | None = None) -> Iterator[Path]:
+    """A new output directory that appears under its name only when everything in it is written:
+    the caller writes into the yielded temporary sibling; on failure nothing is left behind. An
+    existing directory holding the file ``replaces`` (an earlier output of the same command) is
+    replaced; any other non-empty one is refused."""
+    out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise OutputError(f"output path {out} exists and is not a directory")
+    earlier = out.is_dir() and any(out.iterdir())
+    if earlier and not (replaces and (out / replaces).is_file()):
+        raise OutputError(f"output directory {out} is not empty")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=PARTIAL_SUFFIX, dir=out.parent))
+    except OSError as exc:
+        raise OutputError(f"cannot write to {out.parent}: {exc.strerror or exc}") from None
+    try:
+        yield staging
+        if earlier:
+            shutil.rmtree(out)
+        elif out.is_dir():
+            out.rmdir()
+        staging.rename(out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
 
 
 @dataclass(frozen=True)
@@ -59,8 +123,7 @@ def scene_complete(out: Path, scene_id: int) -> bool:
 
 
 def read_scene_record(out: Path, scene_id: int) -> dict:
-    path = out / SCENES / scene_dir_name(scene_id) / SCENE_RECORD
-    return json.loads(path.read_text(encoding="utf-8"))
+    return read_json(out / SCENES / scene_dir_name(scene_id) / SCENE_RECORD)
 
 
 def scene_dir_name(scene_id: int) -> str:
@@ -85,6 +148,8 @@ def prepare_output_dir(out: Path, overwrite: bool, run: dict) -> None:
     leftovers of an interrupted run are removed and finished scenes kept) or, with
     ``overwrite``, any binsynth dataset (then it is replaced).
     """
+    if out.is_symlink():  # replacing or resuming through a link would touch what it points at
+        raise OutputError(f"output path {out} is a symbolic link; give the directory itself")
     if out.exists() and not out.is_dir():
         raise OutputError(f"output path {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
@@ -119,7 +184,10 @@ def read_run(out: Path) -> dict | None:
 def _remove_leftovers(out: Path) -> None:
     """Partial scenes and temp files of a killed run; finished files are never touched."""
     for partial in (out / SCENES).glob("*" + PARTIAL_SUFFIX):
-        shutil.rmtree(partial)
+        if partial.is_symlink() or not partial.is_dir():  # never follow a link out of the dataset
+            partial.unlink()
+        else:
+            shutil.rmtree(partial)
     for temp in list(out.glob(".*.tmp*")) + list((out / SCENES).glob("*/.*.tmp*")):
         temp.unlink()
 

@@ -9,7 +9,10 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from generator.writers import layout
 from generator.writers.images import read_rgb_png, write_rgb_png
+
+CONTACT_SHEET = "contact_sheet.png"
 
 LAYER_COLORS_RGB = {0: (40, 200, 60), 1: (250, 220, 40), 2: (250, 130, 20), 3: (230, 40, 40)}
 SHEET_TILE_WIDTH = 320
@@ -81,22 +84,29 @@ def contact_sheet(tiles: list[np.ndarray]) -> np.ndarray:
 
 def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int = 24,
                    superquadrics: bool = False) -> list[Path]:
-    """Overlay per view into ``out_dir`` plus ``contact_sheet.png``; returns the written paths."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Overlay per view into ``out_dir`` plus ``contact_sheet.png``; returns the written paths.
+    The folder appears (or replaces an earlier preview folder) only when every file is written."""
+    with layout.new_output_dir(out_dir, replaces=CONTACT_SHEET) as staging:
+        written = _write_previews(dataset_dir, coco, staging, max_sheet_views, superquadrics)
+    return [out_dir / path.name for path in written]
+
+
+def _write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int,
+                    superquadrics: bool) -> list[Path]:
     by_image: dict[int, list] = {}
     for ann in coco["annotations"]:
         by_image.setdefault(ann["image_id"], []).append(ann)
     written, tiles = [], []
     for image in coco["images"]:
-        picture = overlay(read_rgb_png(dataset_dir / image["file_name"]), image, by_image.get(image["id"], []),
-                          superquadrics)
+        picture = overlay(read_rgb_png(layout.dataset_file(dataset_dir, image["file_name"])), image,
+                          by_image.get(image["id"], []), superquadrics)
         path = out_dir / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png"
         write_rgb_png(path, picture)
         written.append(path)
         if len(tiles) < max_sheet_views:
             tiles.append(picture)
     if tiles:
-        sheet = out_dir / "contact_sheet.png"
+        sheet = out_dir / CONTACT_SHEET
         write_rgb_png(sheet, contact_sheet(tiles))
         written.append(sheet)
     return written

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import html
-import json
 from collections import Counter
 from pathlib import Path
 
@@ -16,6 +15,7 @@ from generator.writers import atomic, layout  # noqa: E402
 from generator.writers.preview import write_previews  # noqa: E402
 
 LAYER_NAMES = {0: "top", 1: "secondary", 2: "interlock", 3: "others"}
+PAGE = "index.html"
 
 
 def _bar(path: Path, labels: list[str], values: list[float], title: str, ylabel: str) -> None:
@@ -41,11 +41,17 @@ def _histogram(path: Path, values: list[float], bins, title: str, xlabel: str) -
 
 
 def write_report(root: Path, out: Path | None = None) -> Path:
-    """Write ``report/index.html`` (and its PNGs) for the dataset at ``root``; returns the page path."""
+    """Write ``report/index.html`` (and its PNGs) for the dataset at ``root``; returns the page path.
+    The folder appears (or replaces an earlier report) only when every file is written."""
     out = out or root / "report"
-    out.mkdir(parents=True, exist_ok=True)
-    coco = json.loads((root / layout.ANNOTATIONS).read_text(encoding="utf-8"))
-    manifest = json.loads((root / layout.MANIFEST).read_text(encoding="utf-8"))
+    with layout.new_output_dir(out, replaces=PAGE) as staging:
+        _write_report(root, staging)
+    return out / PAGE
+
+
+def _write_report(root: Path, out: Path) -> None:
+    coco = layout.read_json(root / layout.ANNOTATIONS)
+    manifest = layout.read_json(root / layout.MANIFEST)
     names = {c["id"]: c["name"] for c in coco["categories"]}
     annotations, images = coco["annotations"], coco["images"]
     scenes = sorted({im["scene_id"] for im in images})
@@ -69,7 +75,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     for scene_id in scenes:
         timing = root / layout.SCENES / layout.scene_dir_name(scene_id) / layout.SCENE_TIMING
         if timing.is_file():
-            render_times += json.loads(timing.read_text(encoding="utf-8"))["render_s_per_view"]
+            render_times += layout.read_json(timing)["render_s_per_view"]
     if render_times:
         _histogram(out / "render_time.png", render_times, 20, "Render time per view", "seconds")
     write_previews(root, {**coco, "images": images[:12]}, out / "previews")
@@ -106,6 +112,4 @@ percentage per object, arrows from occluder to occluded.</p>
 <img src="previews/contact_sheet.png" alt="contact sheet" style="max-width:100%">
 </body></html>
 """
-    page_path = out / "index.html"
-    atomic.write_text(page_path, page)
-    return page_path
+    atomic.write_text(out / PAGE, page)
