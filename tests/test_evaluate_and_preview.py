@@ -88,7 +88,7 @@ def test_evaluate_and_preview_commands(dataset, tmp_path, gt):
     bad.write_text("{")
     result = subprocess.run([sys.executable, "-m", "generator", "evaluate", "--gt", str(dataset / "annotations.json"),
                              "--pred", str(bad)], cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert result.returncode == 1 and "is not valid JSON" in result.stderr
+    assert result.returncode == 1 and f"{bad}: not valid JSON" in result.stderr
 
     previews = tmp_path / "previews"
     result = subprocess.run([sys.executable, "-m", "generator", "preview", str(dataset), "--out", str(previews)],
