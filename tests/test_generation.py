@@ -316,6 +316,31 @@ def cv2_dilate(mask: np.ndarray) -> np.ndarray:
     return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
 
 
+def test_rasteriser_depth_matches_the_render_on_visible_pixels(any_dataset):
+    """The label rasteriser (A, U, edge depths) against Cycles: on an object's visible pixels its
+    own raster covers the pixel and has the rendered depth (no pixel offset); Cycles' first
+    sample is jittered inside the pixel, so a rare silhouette pixel is missed at the centre."""
+    from generator.labels.raster import mesh_depth_in_camera
+
+    coco = read_json(any_dataset / "annotations.json")
+    scenes = {s["scene_id"]: s for s in scene_records(any_dataset)}
+    visible_total = covered_total = 0
+    for image in coco["images"]:
+        meshes = world_meshes(scenes[image["scene_id"]])
+        K, T = np.array(image["camera"]["K"]), np.array(image["camera"]["T_cam_from_world"])
+        instance = read_instance_png(any_dataset / image["instance_file"])
+        depth = read_depth_exr(any_dataset / image["depth_file"])
+        for instance_id, mesh in meshes.items():
+            visible = instance == instance_id
+            own = mesh_depth_in_camera(mesh.vertices, mesh.faces, K, T, image["width"], image["height"])
+            covered = visible & np.isfinite(own)
+            visible_total += int(visible.sum())
+            covered_total += int(covered.sum())
+            if covered.any():
+                assert np.abs(depth[covered] - own[covered]).max() < 0.002
+    assert covered_total >= 0.99 * visible_total > 0
+
+
 def test_order_records_match_the_coco_labels(dataset):
     coco = read_json(dataset / "annotations.json")
     anns = {a["id"]: a for a in coco["annotations"]}
