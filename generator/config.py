@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from generator.basics import ConfigError, FloatRange, IntRange
 
@@ -57,6 +57,13 @@ class CameraConfig(Section):
     look_at_jitter_m: float = Field(0.03, ge=0, description="uniform jitter of the look-at point (x, y, z)")
     clip_start_m: float = Field(0.05, gt=0, description="near clipping distance")
     clip_end_m: float = Field(20.0, gt=0, description="far clipping distance")
+    exposure: Literal["auto"] | float = Field(
+        "auto", description="'auto' meters each view on the bin interior like an industrial camera's "
+                            "auto-exposure (mean to mid-grey, bright parts kept below clipping); a number is a "
+                            "fixed exposure in EV (stops, a factor 2**EV on the rendered light), in [-16, 16]")
+    view_transform: Literal["standard", "agx"] = Field(
+        "standard", description="linear light to 8-bit sRGB: 'standard' (a camera's linear response with the "
+                                "sRGB curve, clipping) or 'agx' (Blender's AgX, a soft highlight roll-off)")
 
     @model_validator(mode="before")
     @classmethod
@@ -80,6 +87,15 @@ class CameraConfig(Section):
                                   f"{key} {value!r}: remove camera.{key} (the calibration file sets the resolution and K)")
             data[key] = value
         return data
+
+    @field_validator("exposure", mode="before")
+    @classmethod
+    def _exposure_word_or_number(cls, value):
+        # one clear line instead of pydantic's report on each member of the union
+        if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool)
+                               and math.isfinite(value) and -16 <= value <= 16):
+            return value
+        raise ValueError("exposure must be 'auto' or an EV in [-16, 16]")
 
     @model_validator(mode="after")
     def _elevation_in_cap(self):

@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import warnings
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -43,6 +44,116 @@ def user_cache_dir() -> Path:
     return Path(os.environ.get("BINSYNTH_CACHE_DIR") or Path.home() / ".cache" / "binsynth")
 
 
+@dataclass(frozen=True, eq=False)
+class Appearance:
+    """What a mesh file says about its surface, per face corner so that it survives vertex merging
+    and the other repairs (aligned with the mesh's faces). Textures are (H, W, 4) uint8 with the
+    first row at the image's top; factors follow glTF (base colour times its texture, etc.).
+    Immutable and shared by every copy of the mesh (``copy`` keeps the same object)."""
+
+    source: str
+    corner_uvs: np.ndarray | None = None  # (F, 3, 2), v up (OpenGL and Blender convention)
+    corner_colors: np.ndarray | None = None  # (F, 3, 4) sRGB-encoded 0-1, as PLY stores them
+    base_color: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # linear RGBA
+    base_color_texture: np.ndarray | None = None
+    metallic: float | None = None  # None: the template's material decides
+    roughness: float | None = None
+    metallic_roughness_texture: np.ndarray | None = None  # glTF: green roughness, blue metallic
+    normal_texture: np.ndarray | None = None  # tangent space
+    bump_texture: np.ndarray | None = None  # height
+    emissive: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    emissive_texture: np.ndarray | None = None
+
+    def __deepcopy__(self, memo):
+        return self
+
+    @property
+    def textured(self) -> bool:
+        return self.corner_uvs is not None
+
+    def with_corners(self, corner_uvs, corner_colors) -> "Appearance":
+        return replace(self, corner_uvs=corner_uvs, corner_colors=corner_colors)
+
+
+APPEARANCE_KEY = "binsynth_appearance"  # in trimesh metadata, which copies and transforms keep
+
+
+def appearance(mesh: trimesh.Trimesh) -> Appearance | None:
+    return mesh.metadata.get(APPEARANCE_KEY)
+
+
+def _pixels(image) -> np.ndarray | None:
+    return None if image is None else np.ascontiguousarray(np.asarray(image.convert("RGBA"), np.uint8))
+
+
+def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _mtl_maps(obj_path: Path) -> dict[str, np.ndarray]:
+    """Bump and normal maps named in the OBJ's MTL files (trimesh reads only the colour map)."""
+    from PIL import Image
+
+    found: dict[str, np.ndarray] = {}
+    try:
+        libraries = [line.split(None, 1)[1].strip() for line in obj_path.read_text(errors="replace").splitlines()
+                     if line.startswith("mtllib ") and len(line.split(None, 1)) == 2]
+    except OSError:
+        return found
+    keys = {"map_bump": "bump", "bump": "bump", "map_kn": "normal", "norm": "normal"}
+    for library in libraries:
+        mtl = obj_path.parent / library
+        if not mtl.is_file():
+            continue
+        for line in mtl.read_text(errors="replace").splitlines():
+            words = line.split()
+            if len(words) >= 2 and words[0].lower() in keys and keys[words[0].lower()] not in found:
+                image = obj_path.parent / words[-1]  # options (-bm 1.0 ...) come before the file name
+                try:
+                    found[keys[words[0].lower()]] = _pixels(Image.open(image))
+                except OSError:
+                    warnings.warn(f"{mtl}: cannot read {words[0]} image {words[-1]}; it is ignored",
+                                  MeshRepairWarning, stacklevel=3)
+    return found
+
+
+def _appearance(path: Path, loaded: trimesh.Trimesh) -> Appearance | None:
+    visual = loaded.visual
+    faces = np.asarray(loaded.faces)
+    if visual.kind == "vertex":  # PLY (or OBJ) vertex colours
+        colors = np.asarray(visual.vertex_colors, float)[faces] / 255.0
+        return Appearance(str(path), corner_colors=colors)
+    if visual.kind != "texture" or visual.uv is None or len(visual.uv) != len(loaded.vertices):
+        return None
+    uvs = np.asarray(visual.uv, float)[faces]
+    material = visual.material
+    if isinstance(material, trimesh.visual.material.PBRMaterial):
+        factor = np.asarray(material.baseColorFactor if material.baseColorFactor is not None else [255] * 4, float)
+        factor = factor / 255.0 if factor.max() > 1.0 else factor
+        emissive = material.emissiveFactor if material.emissiveFactor is not None else (0.0, 0.0, 0.0)
+        return Appearance(
+            str(path), uvs, base_color=(*_srgb_to_linear(factor[:3]).tolist(), float(factor[3])),
+            base_color_texture=_pixels(material.baseColorTexture),
+            metallic=None if material.metallicFactor is None else float(material.metallicFactor),
+            roughness=None if material.roughnessFactor is None else float(material.roughnessFactor),
+            metallic_roughness_texture=_pixels(material.metallicRoughnessTexture),
+            normal_texture=_pixels(material.normalTexture),
+            emissive=tuple(float(c) for c in np.asarray(emissive, float)[:3]),
+            emissive_texture=_pixels(material.emissiveTexture))
+    # OBJ + MTL: map_Kd (else Kd), and Ks/Ns as a roughness hint: a Blinn-Phong exponent n is a
+    # microfacet width alpha = sqrt(2 / (n + 2)), and Blender's roughness is sqrt(alpha); no Ks is matte.
+    diffuse = np.asarray(getattr(material, "diffuse", [255] * 4), float)[:3] / 255.0
+    specular = np.asarray(getattr(material, "specular", [0] * 4), float)[:3] / 255.0
+    shininess = float(getattr(material, "glossiness", None) or 0.0)
+    roughness = 0.9 if specular.max() < 0.01 else float((2.0 / (shininess + 2.0)) ** 0.25)
+    texture = _pixels(getattr(material, "image", None))
+    maps = _mtl_maps(path) if path.suffix.lower() == ".obj" else {}
+    return Appearance(str(path), uvs,
+                      base_color=(1.0, 1.0, 1.0, 1.0) if texture is not None else (*_srgb_to_linear(diffuse).tolist(), 1.0),
+                      base_color_texture=texture, roughness=round(roughness, 6),
+                      normal_texture=maps.get("normal"), bump_texture=maps.get("bump"))
+
+
 def _load_any(path: Path) -> trimesh.Trimesh:
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
@@ -54,12 +165,33 @@ def _load_any(path: Path) -> trimesh.Trimesh:
         raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})".splitlines()[0]) from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshError(f"{path}: the file holds no triangles")
-    return trimesh.Trimesh(np.asarray(loaded.vertices, float), np.asarray(loaded.faces, np.int64), process=False)
+    # Geometry alone (so vertices split at texture seams merge again in repair); the surface rides along per face corner.
+    mesh = trimesh.Trimesh(np.asarray(loaded.vertices, float), np.asarray(loaded.faces, np.int64), process=False)
+    found = _appearance(path, loaded)
+    if found is not None:
+        mesh.metadata[APPEARANCE_KEY] = found
+    return mesh
+
+
+def _corner_arrays(mesh: trimesh.Trimesh) -> dict[str, np.ndarray]:
+    found = appearance(mesh)
+    if found is None:
+        return {}
+    return {k: v for k, v in (("corner_uvs", found.corner_uvs), ("corner_colors", found.corner_colors)) if v is not None}
+
+
+def _follow_winding(corners: dict[str, np.ndarray], before: np.ndarray, after: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-corner data of faces whose corners were reordered (flipped normals), moved along."""
+    # position of each new corner's vertex in the old face (faces keep their order and vertices)
+    order = np.argmax(after[:, :, None] == before[:, None, :], axis=2)
+    return {k: np.take_along_axis(v, order[:, :, None], axis=1) for k, v in corners.items()}
 
 
 def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
-    """A watertight copy where the defects allow it, and the list of what was fixed."""
+    """A watertight copy where the defects allow it, and the list of what was fixed. Texture
+    coordinates and vertex colours (per face corner) follow every face that is kept or flipped."""
     mesh = mesh.copy()
+    corners = _corner_arrays(mesh)
     fixed = []
     mesh.merge_vertices()
     sorted_faces = np.sort(mesh.faces, axis=1)
@@ -67,18 +199,31 @@ def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     repeated = counts[inverse.ravel()] > 1
     if repeated.any():  # a face listed twice (often once per side) is a zero-thickness fold
         mesh.update_faces(~repeated)
+        corners = {k: v[~repeated] for k, v in corners.items()}
         fixed.append(f"removed {int(repeated.sum())} repeated faces")
     degenerate = ~mesh.nondegenerate_faces()
     if degenerate.any():
         mesh.update_faces(~degenerate)
+        corners = {k: v[~degenerate] for k, v in corners.items()}
         fixed.append(f"removed {int(degenerate.sum())} degenerate faces")
     mesh.remove_unreferenced_vertices()
     if not mesh.is_watertight:
+        count = len(mesh.faces)
         trimesh.repair.fill_holes(mesh)
-        fixed.append("filled holes")
+        added = len(mesh.faces) - count
+        if corners and added:  # a patch has no place in the texture: its corners take a neighbour's
+            corners = {k: np.concatenate([v, np.repeat(v[-1:], added, axis=0)]) for k, v in corners.items()}
+            fixed.append(f"filled holes ({added} new faces have no texture coordinates or colours of their own)")
+        else:
+            fixed.append("filled holes")
     if not mesh.is_winding_consistent or mesh.volume < 0:
+        before = np.array(mesh.faces)
         trimesh.repair.fix_normals(mesh)
+        corners = _follow_winding(corners, before, np.asarray(mesh.faces))
         fixed.append("made normals consistent")
+    found = appearance(mesh)
+    if found is not None:
+        mesh.metadata[APPEARANCE_KEY] = found.with_corners(corners.get("corner_uvs"), corners.get("corner_colors"))
     return mesh, fixed
 
 

@@ -109,7 +109,7 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     labels = label_view(rendered.instance_map, rendered.depth, masks, objects, view.intrinsics.K,
                         view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels)
     files = layout.view_files(recipe.scene_id, view.view_id)
-    image = coco.image_record(recipe, view, files, labels)
+    image = coco.image_record(recipe, view, files, labels, rendered.exposure_ev, config.camera.view_transform)
     annotations = coco.annotation_records(recipe, view, labels)
     labels_s = time.perf_counter() - start
 

@@ -27,6 +27,7 @@ class RenderedView:
     depth: np.ndarray  # (H, W) float32, planar z in metres, 0 where nothing is hit
     instance_map: np.ndarray  # (H, W) uint16, instance_id per pixel, 0 = no object
     render_seconds: float
+    exposure_ev: float = 0.0  # applied to the colour only (camera.exposure)
 
 
 @dataclass

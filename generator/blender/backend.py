@@ -140,7 +140,7 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
     camera = scene.objects.get(render.RENDER_CAMERA) or render.create_camera(scene, recipe.views[0].intrinsics, config.camera)
     render.set_intrinsics(scene, camera, recipe.views[0].intrinsics, config.camera)
     for view in recipe.views:
-        yield render.render_view(scene, camera, view, scratch_dir)
+        yield render.render_view(scene, camera, view, scratch_dir, config.camera, recipe.bin)
 
 
 def blender_version() -> str:

@@ -49,6 +49,25 @@ def render_to_multilayer_exr(scene, path: str) -> None:
         render.pixel_aspect_x, render.pixel_aspect_y = aspect
 
 
+def save_render_result_png(scene, path: str) -> None:
+    """Save the last render through the scene's view transform and exposure as 8-bit RGB PNG; the
+    scene's output settings (the multilayer EXR of ``set_multilayer_exr_output``) are restored."""
+    settings = scene.render.image_settings
+    render = scene.render
+    aspect, color_mode = (render.pixel_aspect_x, render.pixel_aspect_y), settings.color_mode
+    try:
+        if BLENDER_VERSION >= (5, 0, 0):
+            settings.media_type = "IMAGE"
+        settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGB", "8"
+        render.pixel_aspect_x = render.pixel_aspect_y = 1.0  # a header attribute only, as above
+        result = next(image for image in bpy.data.images if image.type == "RENDER_RESULT")
+        result.save_render(path, scene=scene)
+    finally:
+        render.pixel_aspect_x, render.pixel_aspect_y = aspect
+        set_multilayer_exr_output(settings)
+        settings.color_mode = color_mode
+
+
 def read_exr_passes(path: str):
     """(combined RGBA, depth, object index) pixel arrays of a multilayer EXR written by Cycles.
 

@@ -6,17 +6,20 @@ import os
 import time
 
 import bpy
+import cv2
 import numpy as np
 from mathutils import Matrix
 
+from generator import exposure
 from generator.blender import compat
 from generator.camera import T_CV_FROM_BLENDER, Intrinsics, blender_camera_params
 from generator.config import CameraConfig, RenderConfig
-from generator.recipe import View
-from generator.records import RenderedView
+from generator.recipe import BinParams, View
+from generator.records import RenderedView, SceneError
 
 _GUIDES = {"none": "RGB", "albedo": "RGB_ALBEDO", "albedo_normal": "RGB_ALBEDO_NORMAL"}
 BACKGROUND_DEPTH = 1e9  # Cycles writes ~1e10 where a ray hits nothing
+VIEW_TRANSFORMS = {"standard": "Standard", "agx": "AgX"}  # camera.view_transform -> Blender's name
 
 
 def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
@@ -50,6 +53,7 @@ def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
     scene.view_settings.look = "None"
     scene.view_settings.exposure = 0.0
     scene.view_settings.gamma = 1.0
+    scene.render.dither_intensity = 0.0  # 8-bit output from Blender (AgX) is quantised like ours: no noise
     layer = scene.view_layers[0]
     layer.use_pass_z = True
     layer.use_pass_object_index = True
@@ -89,26 +93,53 @@ def place_camera(camera_obj, view: View) -> None:
     camera_obj.matrix_world = Matrix((view.T_world_from_cam @ T_CV_FROM_BLENDER).tolist())
 
 
-def linear_to_srgb8(linear: np.ndarray) -> np.ndarray:
-    """Blender's 'Standard' view transform: the sRGB transfer function, then 8-bit quantisation."""
-    c = np.clip(linear, 0.0, 1.0)
-    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255.0).astype(np.uint8)
-
-
 def read_passes(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    combined, depth, index = compat.read_exr_passes(path)
+    try:
+        with compat.silenced_output():  # OpenEXR prints its own complaints about a damaged file
+            combined, depth, index = compat.read_exr_passes(path)
+    except Exception as exc:  # Blender reports a failed write only in its log: a missing or cut-off file
+        raise SceneError(f"{path}: Blender could not write the rendered view ({type(exc).__name__}); "
+                         "is the disk full?") from None
     depth = np.where(depth >= BACKGROUND_DEPTH, 0.0, depth).astype(np.float32)
     return combined[..., :3].astype(np.float32), depth, np.rint(index).astype(np.uint16)
 
 
-def render_view(scene, camera_obj, view: View, scratch_dir: str) -> RenderedView:
+def render_view(scene, camera_obj, view: View, scratch_dir: str, cam_cfg: CameraConfig,
+                bin_params: BinParams) -> RenderedView:
+    """Render one view; its colour is exposed (fixed or metered on the bin interior) and turned into
+    8-bit sRGB by the configured view transform. Depth and instance map do not depend on either."""
     place_camera(camera_obj, view)
     path = os.path.join(scratch_dir, f"view_{view.view_id:03d}.exr")
     start = time.perf_counter()
     with compat.silenced_output():
         compat.render_to_multilayer_exr(scene, path)  # fx != fy needs a detour on Blender 5.0
-    seconds = time.perf_counter() - start
     combined, depth, instance_map = read_passes(path)
     os.remove(path)
-    return RenderedView(view.view_id, linear_to_srgb8(combined), depth, instance_map, seconds)
+    ev = exposure.exposure_ev(cam_cfg.exposure, combined, exposure.bin_interior_points(bin_params),
+                              view.intrinsics.K, view.T_cam_from_world)
+    if cam_cfg.view_transform == "standard":
+        rgb = exposure.linear_to_srgb8(combined * np.float32(2.0 ** ev))
+    else:
+        rgb = _blender_view_transform(scene, ev, VIEW_TRANSFORMS[cam_cfg.view_transform], scratch_dir)
+    seconds = time.perf_counter() - start
+    return RenderedView(view.view_id, rgb, depth, instance_map, seconds, exposure_ev=ev)
+
+
+def _blender_view_transform(scene, ev: float, view_transform: str, scratch_dir: str) -> np.ndarray:
+    """The render result through Blender's own view transform at exposure ``ev``, as 8-bit sRGB.
+
+    AgX is an OpenColorIO chain (gamut inset, log2 allocation, a 3D LUT, display encoding); having
+    Blender apply it keeps the result exactly what Blender shows rather than a re-implementation.
+    """
+    settings = scene.view_settings
+    settings.view_transform, settings.exposure = view_transform, ev
+    path = os.path.join(scratch_dir, "view_transformed.png")
+    try:
+        with compat.silenced_output():
+            compat.save_render_result_png(scene, path)
+        bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+    finally:
+        settings.view_transform, settings.exposure = "Standard", 0.0
+        if os.path.exists(path):
+            os.remove(path)
+    return np.ascontiguousarray(bgr[..., ::-1])

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import bpy
 import numpy as np
 from mathutils import Matrix, Quaternion, Vector
 
+from generator import meshes
 from generator.blender import compat
 from generator.camera import T_CV_FROM_BLENDER, look_at
 from generator.library import Library
@@ -102,6 +105,88 @@ def _add_pattern(mat, bsdf, m: MaterialParams) -> None:
     links.new(mix.outputs["Color"], bsdf.inputs["Base Color"])
 
 
+def _image(pixels: np.ndarray, data: bool):
+    """A Blender image of (H, W, 4) uint8 pixels (first row at the top); equal pixels share one image."""
+    name = "tex_" + hashlib.sha1(pixels.tobytes()).hexdigest()[:16] + ("_data" if data else "")
+    image = bpy.data.images.get(name)
+    if image is None:
+        height, width = pixels.shape[:2]
+        image = bpy.data.images.new(name, width, height, alpha=True)
+        image.colorspace_settings.name = "Non-Color" if data else "sRGB"
+        image.pixels.foreach_set((pixels[::-1].astype(np.float32) / 255.0).ravel())  # Blender's rows go up
+        image.pack()  # held in memory: nothing refers to a file
+    return image
+
+
+def _image_node(mat, pixels: np.ndarray, data: bool):
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = _image(pixels, data)
+    node.interpolation = "Linear"
+    return node
+
+
+def _multiply(mat, color_socket, factor, bsdf_input) -> None:
+    """bsdf_input = texture colour x constant colour factor (glTF's rule)."""
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    if all(abs(c - 1.0) < 1e-9 for c in factor[:3]):
+        links.new(color_socket, bsdf_input)
+        return
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+    mix.inputs["Factor"].default_value = 1.0
+    links.new(color_socket, mix.inputs[6])  # the RGBA "A" input (names repeat per data type)
+    mix.inputs[7].default_value = (*factor[:3], 1.0)
+    links.new(mix.outputs[2], bsdf_input)
+
+
+def _apply_appearance(obj, mat, bsdf, found: meshes.Appearance) -> None:
+    """UVs or vertex colours on the Blender mesh, and the file's textures and factors in the material."""
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    mesh = obj.data
+    if found.corner_colors is not None:
+        colors = mesh.color_attributes.new("binsynth_color", "BYTE_COLOR", "CORNER")
+        colors.data.foreach_set("color_srgb", found.corner_colors.astype(np.float32).ravel())
+        attribute = nodes.new("ShaderNodeVertexColor")
+        attribute.layer_name = colors.name
+        links.new(attribute.outputs["Color"], bsdf.inputs["Base Color"])
+    if found.corner_uvs is None:
+        return
+    mesh.uv_layers.new(name="UVMap").data.foreach_set("uv", found.corner_uvs.astype(np.float32).ravel())
+    bsdf.inputs["Base Color"].default_value = found.base_color
+    if found.base_color_texture is not None:
+        _multiply(mat, _image_node(mat, found.base_color_texture, False).outputs["Color"], found.base_color,
+                  bsdf.inputs["Base Color"])
+    if found.metallic is not None:
+        bsdf.inputs["Metallic"].default_value = found.metallic
+    if found.roughness is not None:
+        bsdf.inputs["Roughness"].default_value = found.roughness
+    if found.metallic_roughness_texture is not None:
+        split = nodes.new("ShaderNodeSeparateColor")
+        links.new(_image_node(mat, found.metallic_roughness_texture, True).outputs["Color"], split.inputs["Color"])
+        for channel, name, factor in ((1, "Roughness", found.roughness), (2, "Metallic", found.metallic)):
+            scale = nodes.new("ShaderNodeMath")
+            scale.operation = "MULTIPLY"
+            scale.inputs[1].default_value = 1.0 if factor is None else factor
+            links.new(split.outputs[channel], scale.inputs[0])
+            links.new(scale.outputs["Value"], bsdf.inputs[name])
+    if found.normal_texture is not None:
+        normal = nodes.new("ShaderNodeNormalMap")
+        links.new(_image_node(mat, found.normal_texture, True).outputs["Color"], normal.inputs["Color"])
+        links.new(normal.outputs["Normal"], bsdf.inputs["Normal"])
+    elif found.bump_texture is not None:
+        bump = nodes.new("ShaderNodeBump")
+        bump.inputs["Distance"].default_value = 0.001
+        links.new(_image_node(mat, found.bump_texture, True).outputs["Color"], bump.inputs["Height"])
+        links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
+    if found.emissive_texture is not None or max(found.emissive) > 0:
+        bsdf.inputs["Emission Strength"].default_value = 1.0
+        if found.emissive_texture is not None:
+            _multiply(mat, _image_node(mat, found.emissive_texture, False).outputs["Color"], (*found.emissive, 1.0),
+                      bsdf.inputs["Emission Color"])
+        else:
+            bsdf.inputs["Emission Color"].default_value = (*found.emissive, 1.0)
+
+
 def build_bin(recipe: SceneRecipe):
     mesh = recipe.bin.mesh()
     obj = mesh_object("bin", mesh.vertices, mesh.faces)
@@ -132,7 +217,10 @@ def build_object(instance: ObjectInstance, library: Library):
     obj.data.set_sharp_from_angle(angle=np.radians(35.0))
     m = instance.material
     mat, bsdf = _principled(f"mat_{instance.instance_id:03d}", m.base_color, m.roughness, m.metallic)
-    if m.pattern != "plain":
+    found = meshes.appearance(mesh)
+    if found is not None:  # the file's own surface (textures, factors, vertex colours) replaces the palette
+        _apply_appearance(obj, mat, bsdf, found)
+    elif m.pattern != "plain":
         _add_pattern(mat, bsdf, m)
     obj.data.materials.append(mat)
     obj.rotation_mode = "QUATERNION"

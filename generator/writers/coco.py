@@ -26,7 +26,8 @@ def annotation_id(image: int, instance_id: int) -> int:
     return image * MAX_INSTANCES_PER_VIEW + instance_id
 
 
-def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels: ViewLabels) -> dict:
+def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels: ViewLabels,
+                 exposure_ev: float, view_transform: str) -> dict:
     intr = view.intrinsics
     img = image_id(recipe.scene_id, view.view_id)
     ann_ids = [annotation_id(img, o.visible.instance_id) for o in labels.objects]
@@ -44,6 +45,8 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
             "T_cam_from_world": rounded(view.T_cam_from_world),
             "width": intr.width,
             "height": intr.height,
+            "exposure_ev": exposure_ev,  # applied to the RGB image only (camera.exposure)
+            "view_transform": view_transform,
             # only for a camera read from a calibration file, so other records stay as they were
             **({"calibration": {"file": intr.calibration.file, "model": intr.calibration.model}}
                if getattr(intr, "calibration", None) is not None else {}),
