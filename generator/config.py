@@ -135,6 +135,34 @@ class BinConfig(Section):
         None, description="an authored scene (.blend saved by the add-on's 'Save scene template', with its "
                           ".blend.json): its tagged bin, table, spawn volume, lights and cameras replace the "
                           "procedural bin, table, lights and viewpoints (the fields above are then unused)")
+    klt: Literal["3147", "4147", "4280", "6147", "6280"] | None = Field(
+        None, description="a VDA KLT by name (footprint 300x200 to 600x400 mm, heights 147 and 280 mm) with "
+                          "stacking rim, outer ribs and handle openings: it sets the outer size, height, wall, "
+                          "floor, draft and corner radius (giving one of those as well is allowed only with the "
+                          "KLT's value); unset: the plain euro container of the fields above",
+        exclude_if=lambda klt: klt is None)  # unset, saved configs and run records stay as they were
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_klt(cls, data):
+        if not isinstance(data, dict) or data.get("klt") is None:
+            return data
+        from generator import shapes
+
+        data = dict(data)
+        data["klt"] = str(data["klt"])  # YAML reads `klt: 6147` as a number
+        if data["klt"] not in shapes.KLT_SIZES:
+            return data  # the field's own check names the known sizes
+        size = shapes.KLT_SIZES[data["klt"]]
+        for key, value in (("outer_length_m", size.length_m), ("outer_width_m", size.width_m),
+                           ("height_m", size.height_m), ("wall_thickness_m", shapes.KLT_WALL_M),
+                           ("floor_thickness_m", shapes.KLT_FLOOR_M), ("draft_angle_deg", shapes.KLT_DRAFT_DEG),
+                           ("corner_radius_m", shapes.KLT_CORNER_RADIUS_M)):
+            given = data.get(key)
+            if given is not None and not (isinstance(given, (int, float)) and math.isclose(given, value, abs_tol=1e-12)):
+                raise ValueError(f"{key} is {given!r} but klt {data['klt']} has {value!r}: leave {key} out")
+            data[key] = value
+        return data
 
     @model_validator(mode="after")
     def _consistent(self):

@@ -33,6 +33,7 @@ class BinParams:
     color: tuple[float, float, float]
     roughness: float
     template_blend: str | None = None  # an authored scene (generator.scene_template) replaces the procedural bin
+    klt: str | None = None  # a VDA KLT (generator.shapes.klt_mesh) of the size above, in place of the plain container
     # that scene's description, from the library (not part of the recipe's record: the path is)
     scene_template: SceneTemplate | None = field(default=None, compare=False, repr=False)
 
@@ -42,8 +43,15 @@ class BinParams:
     def mesh(self):
         if self.template_blend:
             return self.template().bin_mesh()
-        return shapes.bin_mesh(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
-                               self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
+        build = shapes.klt_mesh if self.klt else shapes.bin_mesh
+        return build(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
+                     self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
+
+    def _wall_footprint(self) -> tuple[float, float]:
+        """Outer length and width of the wall's top edge (inside a KLT's stacking rim)."""
+        if self.klt:
+            return shapes.klt_shell_footprint(self.outer_length_m, self.outer_width_m, self.corner_radius_m)[:2]
+        return self.outer_length_m, self.outer_width_m
 
     def centre_xy(self) -> tuple[float, float]:
         return self.template().centre_xy() if self.template_blend else (0.0, 0.0)
@@ -59,13 +67,14 @@ class BinParams:
         """Half extents (x, y) of the opening at the rim, around centre_xy: what counts as inside the bin."""
         if self.template_blend:
             return self.template().half_extents()
-        return self.outer_length_m / 2 - self.wall_thickness_m, self.outer_width_m / 2 - self.wall_thickness_m
+        length, width = self._wall_footprint()
+        return length / 2 - self.wall_thickness_m, width / 2 - self.wall_thickness_m
 
     def inner_floor_half_extents(self) -> tuple[float, float]:
         """Half extents (x, y) of the floor (around centre_xy) that objects are spawned over."""
         if self.template_blend:
             return self.template().half_extents()
-        return shapes.bin_inner_floor_half_extents(self.outer_length_m, self.outer_width_m, self.height_m,
+        return shapes.bin_inner_floor_half_extents(*self._wall_footprint(), self.height_m,
                                                    self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)
 
 

@@ -240,3 +240,55 @@ def test_textured_mesh_renders_its_colours_where_pose_and_k_put_them(tmp_path, k
                 assert colour[axis] > 1.3 * others.max(), (kind, axis, colour)
                 checked += 1
     assert checked >= 2
+
+
+# --- the KLT bin ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["3147", "4147", "4280", "6147", "6280"])
+def test_klt_has_its_size_closed_pieces_open_handles_and_exact_inner_walls(name):
+    import trimesh
+
+    from generator import shapes
+    from generator.recipe import BinParams
+
+    config = validate({"bin": {"klt": name}}, "klt")
+    b = BinParams(**config.bin.model_dump())
+    size = shapes.KLT_SIZES[name]
+    mesh = b.mesh()
+    assert np.allclose(mesh.bounds, [[-size.length_m / 2, -size.width_m / 2, 0], [size.length_m / 2, size.width_m / 2,
+                                                                                  size.height_m]])
+    assert all(piece.is_volume for piece in mesh.split(only_watertight=False))
+    ray = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
+
+    def first_hit(origin, direction):
+        hits, _, _ = ray.intersects_location([origin], [direction], multiple_hits=True)
+        return hits[np.argmin(np.linalg.norm(hits - origin, axis=1))] if len(hits) else None
+
+    handle_z = size.height_m - shapes.KLT_HANDLE_TOP_BELOW_RIM_M - shapes.KLT_HANDLE_HEIGHT_M / 2
+    # through both handle openings along x: nothing in the way; beside the openings, the walls
+    assert first_hit([1.0, 0.0, handle_z], [-1.0, 0.0, 0.0]) is None
+    assert first_hit([1.0, 0.5 * size.width_m - 0.04, handle_z], [-1.0, 0.0, 0.0]) is not None
+    # from the inside the walls are where BinParams says (the spawn area and the in-bin test use it)
+    tan = np.tan(np.radians(b.draft_angle_deg))
+    hx, hy = b.inner_rim_half_extents()
+    z = size.height_m - 0.005
+    for direction, expected in (([1, 0, 0], hx), ([0, 1, 0], hy), ([-1, 0, 0], hx), ([0, -1, 0], hy)):
+        hit = first_hit([0.0, 0.0, z], direction)
+        assert abs(abs(hit[:2]).max() - (expected - (size.height_m - z) * tan)) < 1e-6
+    fx, fy = b.inner_floor_half_extents()
+    hit = first_hit([0.0, 0.0, z], [0, 0, -1])
+    assert abs(hit[2] - b.floor_z()) < 1e-9
+    hit = first_hit([0.0, 0.0, b.floor_z() + 1e-4], [1, 0, 0])
+    assert abs(hit[0] - fx) < 1e-3  # the floor rectangle, up to the 0.1 mm above the floor
+
+
+def test_objects_drop_into_a_klt_and_are_labelled(tmp_path):
+    raw = json.loads(json.dumps(EXPOSURE_CONFIG))
+    raw["bin"] = {"klt": "4147"}
+    raw["objects"] = {"count": [6, 6]}
+    generate_dataset(validate(raw, "klt"), tmp_path / "dataset")
+    scene = json.loads(next((tmp_path / "dataset").glob("scenes/*/scene.json")).read_text())
+    assert scene["recipe"]["bin"]["klt"] == "4147" and not scene["removed"]
+    assert len(scene["objects"]) == 6
+    for image, rgb, instance, _ in _views(tmp_path / "dataset"):
+        assert len(set(np.unique(instance)) - {0}) >= 4
