@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
                                                      "(default 0.05 for every keypoint)")
     ev.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
-    worker = sub.add_parser("worker", help=argparse.SUPPRESS)  # internal: one process of --workers
+    worker = sub.add_parser("worker")  # internal: one process of --workers (no help: left out of --help)
     worker.add_argument("--out", required=True, type=Path)
     worker.add_argument("--scenes", required=True)
     worker.add_argument("--threads", type=int, default=0)

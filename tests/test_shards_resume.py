@@ -130,14 +130,14 @@ def test_validate_catches_a_deleted_image_a_truncated_json_and_a_corrupted_mask(
     (deleted / "scenes" / "000002" / "rgb_001.png").unlink()
     result = cli("validate", deleted, check=False)
     assert result.returncode == 1
-    assert "a file is missing or does not decode" in result.stdout
+    assert "rgb_001.png: missing" in result.stdout
 
     truncated = tmp_path / "truncated"
     shutil.copytree(single_run, truncated)
     text = (truncated / "annotations.json").read_text()
     (truncated / "annotations.json").write_text(text[: len(text) // 2])
     result = cli("validate", truncated, check=False)
-    assert result.returncode == 1 and "annotations.json: unreadable" in result.stdout
+    assert result.returncode == 1 and "annotations.json: not valid JSON" in result.stdout
 
     corrupted = tmp_path / "corrupted"
     shutil.copytree(single_run, corrupted)
