@@ -1,4 +1,4 @@
-"""Entry script for a real Blender: ``blender -b -P blender_entry.py -- generate --config ... --out ...``.
+"""Entry script for a real Blender: ``blender -b --factory-startup -P blender_entry.py -- generate --config ... --out ...``.
 
 Blender 4.2+ and 5.0 bundle Python 3.11, so the project's virtual environment (``.venv``, made by
 ``make setup``) supplies the pure-Python dependencies; ``BINSYNTH_SITE_PACKAGES`` can name another.

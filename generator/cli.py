@@ -1,4 +1,4 @@
-"""Command line: ``python -m generator <command>`` or ``blender -b -P blender_entry.py -- <command>``."""
+"""Command line: ``python -m generator <command>`` or ``blender -b --factory-startup -P blender_entry.py -- <command>``."""
 
 from __future__ import annotations
 

@@ -318,3 +318,115 @@ def test_damaged_datasets_never_crash_a_command(small_dataset, tmp_path, data):
             assert len(stderr.strip().splitlines()) == 1, stderr
         elif command[0] == "validate":
             assert not problems
+
+
+# --- predictions evaluate must refuse -------------------------------------------------------------
+
+def _perfect_predictions(coco: dict, field: str) -> list[dict]:
+    return [{"image_id": a["image_id"], "category_id": a["category_id"], "score": 1.0, field: a[field]}
+            for a in coco["annotations"]]
+
+
+@pytest.mark.parametrize("iou_type, field, damage, expected", [
+    ("segm", "segmentation", lambda p: p.update(score=math.nan), "not valid JSON"),  # NaN cannot reach a score
+    ("segm", "segmentation", lambda p: p.update(segmentation={"size": p["segmentation"]["size"], "counts": "0Z9k"}),
+     "counts do not cover the image"),
+    ("segm", "segmentation", lambda p: p.update(segmentation={"size": [3, 3], "counts": [9]}), "is not the image's"),
+    ("bbox", "bbox", lambda p: p.update(bbox=[0, 0, -4, 2]), "bbox must be"),
+    ("keypoints", "keypoints", lambda p: p.update(image_id=999999), "unknown image_id"),
+    ("keypoints", "keypoints", lambda p: p.update(keypoints=p["keypoints"][:-3]), "keypoints must be"),
+])
+def test_malformed_predictions_are_refused_in_one_line(small_dataset, tmp_path, iou_type, field, damage, expected):
+    coco = read_json(small_dataset / layout.ANNOTATIONS)
+    predictions = _perfect_predictions(coco, field)
+    damage(predictions[0])
+    path = tmp_path / "pred.json"
+    path.write_text(json.dumps(predictions), encoding="utf-8")
+    assert_one_line_error(*run_cli("evaluate", "--gt", small_dataset / layout.ANNOTATIONS, "--pred", path,
+                                   "--iou-type", iou_type), expected)
+
+
+def test_a_nan_score_is_refused_through_the_api_too(small_dataset):
+    from generator.evaluate.metrics import EvaluationError, evaluate
+
+    coco = read_json(small_dataset / layout.ANNOTATIONS)
+    predictions = _perfect_predictions(coco, "segmentation")
+    predictions[0]["score"] = math.nan
+    with pytest.raises(EvaluationError, match="score must be a finite number"):
+        evaluate(coco, predictions, "segm")
+
+
+def test_absurd_prediction_files_and_non_finite_poses_are_one_line(small_dataset, tmp_path):
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 2_000_000, encoding="utf-8")
+    gt = small_dataset / layout.ANNOTATIONS
+    assert_one_line_error(*run_cli("evaluate", "--gt", gt, "--pred", deep), "not valid JSON")
+    coco = read_json(gt)
+    poses = [{"annotation_id": a["id"], "R": a["pose"]["R"], "t": a["pose"]["t"]} for a in coco["annotations"]]
+    poses[0]["t"] = [0.0, "x", 1.0]
+    (tmp_path / "poses.json").write_text(json.dumps(poses), encoding="utf-8")
+    assert_one_line_error(*run_cli("evaluate-poses", "--dataset", small_dataset, "--pred", tmp_path / "poses.json"),
+                          "R must be 3x3 and t 3 finite numbers")
+
+
+JSON_SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-5, 10**6), st.floats(allow_nan=False, allow_infinity=False),
+                         st.text(max_size=8))
+JSON_VALUES = st.recursive(JSON_SCALARS, lambda inner: st.one_of(st.lists(inner, max_size=5),
+                                                                 st.dictionaries(st.text(max_size=6), inner, max_size=5)),
+                           max_leaves=20)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_malformed_predictions_never_crash_evaluate(small_dataset, data):
+    """Perfect predictions with random fields replaced by random JSON: refused with EvaluationError,
+    or scored in [0, 1] (or -1 where a subset is empty)."""
+    from generator.evaluate.metrics import EvaluationError, evaluate
+    from generator.evaluate.poses import keypoint_ap, keypoint_sigmas
+
+    coco = read_json(small_dataset / layout.ANNOTATIONS)
+    iou_type = data.draw(st.sampled_from(["segm", "bbox", "keypoints"]))
+    field = {"segm": "segmentation", "bbox": "bbox", "keypoints": "keypoints"}[iou_type]
+    predictions = _perfect_predictions(coco, field)
+    for _ in range(data.draw(st.integers(1, 3))):
+        index = data.draw(st.integers(0, len(predictions) - 1))
+        key = data.draw(st.sampled_from(["image_id", "category_id", "score", field]))
+        predictions[index][key] = data.draw(JSON_VALUES)
+    try:
+        if iou_type == "keypoints":
+            result = keypoint_ap(coco, predictions, keypoint_sigmas(coco))
+            figures = [result["AP"], *result["per_category"].values()]
+        else:
+            result = evaluate(coco, predictions, iou_type)
+            figures = list(result["coco"].values())
+    except EvaluationError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert all(v == -1 or 0 <= v <= 1 for v in figures if isinstance(v, float)), figures
+
+
+def test_an_authored_blend_never_runs_its_embedded_scripts(tmp_path):
+    """A scene template whose registered text block writes a file: Blender runs it for a user who
+    turned auto-run on; binsynth's loader does not."""
+    import bpy
+
+    from generator.blender import compat
+
+    marker = tmp_path / "ran.txt"
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    text = bpy.data.texts.new("template_script.py")
+    text.write(f"open({str(marker)!r}, 'w').write('ran')\n")
+    text.use_module = True  # "Register": run when the file is loaded, if scripts may run
+    blend = tmp_path / "with_script.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    preferences = bpy.context.preferences.filepaths
+    try:
+        preferences.use_scripts_auto_execute = True
+        bpy.ops.wm.open_mainfile(filepath=str(blend), load_ui=False, use_scripts=True)
+        assert marker.read_text(encoding="utf-8") == "ran"  # the control: the script does run when allowed
+        marker.unlink()
+        compat.open_blend(str(blend))
+        assert not marker.exists()
+    finally:
+        preferences.use_scripts_auto_execute = False
+        bpy.ops.wm.read_factory_settings(use_empty=True)

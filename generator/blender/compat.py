@@ -99,8 +99,9 @@ def reset_to_empty_scene() -> None:
 
 
 def open_blend(path: str) -> None:
-    """Open an authored scene template in place of the empty factory scene."""
-    bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
+    """Open an authored scene template in place of the empty factory scene. Its embedded scripts
+    never run, whatever the user's auto-run preference: a template is data, not code."""
+    bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)
 
 
 def studio_world_hdri_path(name: str) -> str:

@@ -45,18 +45,87 @@ def load_ground_truth(dataset: dict) -> COCO:
     return gt
 
 
+def _finite_numbers(value, count: int | None = None) -> bool:
+    """A list of finite numbers (booleans are not numbers here), of ``count`` items when given."""
+    return (isinstance(value, list) and (count is None or len(value) == count)
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value))
+
+
+def _compressed_counts(text: str) -> list[int] | None:
+    """The run lengths of a COCO compressed RLE string (6-bit characters from '0', 5 value bits
+    and a continuation bit each, deltas from the run two back after the second), or None."""
+    counts: list[int] = []
+    position = 0
+    while position < len(text):
+        value, shift, more = 0, 0, True
+        while more:
+            if position >= len(text):
+                return None
+            chunk = ord(text[position]) - 48
+            if not 0 <= chunk < 64:
+                return None
+            value |= (chunk & 0x1F) << (5 * shift)
+            more = bool(chunk & 0x20)
+            position += 1
+            shift += 1
+            if not more and chunk & 0x10:
+                value |= -1 << (5 * shift)
+        if len(counts) > 2:
+            value += counts[-2]
+        counts.append(value)
+    return counts
+
+
+def _field_problem(gt: COCO, p: dict, iou_type: str) -> str | None:
+    """What is wrong with one prediction's geometry, or None."""
+    image = gt.imgs[p["image_id"]]
+    if iou_type == "segm":
+        rle = p["segmentation"]
+        if isinstance(rle, list):  # polygons
+            if not rle or not all(_finite_numbers(poly) and len(poly) >= 6 and len(poly) % 2 == 0 for poly in rle):
+                return "segmentation polygons must be lists of at least 3 finite x, y pairs"
+            return None
+        if not isinstance(rle, dict) or set(rle) != {"size", "counts"} or not isinstance(rle["counts"], (str, list)):
+            return "segmentation must be an RLE {size, counts} or polygons"
+        if rle["size"] != [image["height"], image["width"]]:
+            return f"segmentation size {rle['size']} is not the image's [{image['height']}, {image['width']}]"
+        counts = rle["counts"] if isinstance(rle["counts"], list) else _compressed_counts(rle["counts"])
+        # pycocotools' C decoder trusts the counts: runs that do not tile the image exactly would
+        # write past its buffer, so they are refused here
+        if counts is None or not _finite_numbers(counts) or min(counts, default=0) < 0 \
+                or sum(counts) != image["height"] * image["width"]:
+            return "segmentation RLE counts do not cover the image exactly"
+        return None
+    if iou_type == "bbox":
+        box = p["bbox"]
+        if not _finite_numbers(box, 4) or box[2] < 0 or box[3] < 0:
+            return "bbox must be 4 finite numbers [x, y, w, h] with w, h >= 0"
+        return None
+    count = len(gt.cats[p["category_id"]].get("keypoints", []))
+    if not _finite_numbers(p["keypoints"], 3 * count):
+        return f"keypoints must be {3 * count} finite numbers (x, y, v per keypoint of its category)"
+    return None
+
+
 def check_predictions(gt: COCO, predictions, iou_type: str) -> None:
+    """Refuse, in one line naming the first bad prediction, anything pycocotools would score wrongly
+    or crash on: unknown ids, non-finite scores, malformed masks, boxes or keypoints."""
     if not isinstance(predictions, list):
         raise EvaluationError("predictions must be a JSON list in the COCO results format")
     images, categories = set(gt.getImgIds()), set(gt.getCatIds())
-    field = "segmentation" if iou_type == "segm" else "bbox"
+    field = {"segm": "segmentation", "bbox": "bbox", "keypoints": "keypoints"}[iou_type]
     for k, p in enumerate(predictions):
         if not isinstance(p, dict) or not {"image_id", "category_id", "score", field} <= set(p):
             raise EvaluationError(f"prediction {k}: needs image_id, category_id, score and {field}")
-        if p["image_id"] not in images:
-            raise EvaluationError(f"prediction {k}: unknown image_id {p['image_id']}")
-        if p["category_id"] not in categories:
-            raise EvaluationError(f"prediction {k}: unknown category_id {p['category_id']}")
+        if not isinstance(p["image_id"], int) or p["image_id"] not in images:
+            raise EvaluationError(f"prediction {k}: unknown image_id {p['image_id']!r}")
+        if not isinstance(p["category_id"], int) or p["category_id"] not in categories:
+            raise EvaluationError(f"prediction {k}: unknown category_id {p['category_id']!r}")
+        if not _finite_numbers([p["score"]]):
+            raise EvaluationError(f"prediction {k}: score must be a finite number, got {p['score']!r}")
+        problem = _field_problem(gt, p, iou_type)
+        if problem:
+            raise EvaluationError(f"prediction {k}: {problem}")
 
 
 def _results(gt: COCO, predictions: list) -> COCO:

@@ -7,7 +7,9 @@ import numpy as np
 from pycocotools.cocoeval import COCOeval
 from scipy.spatial import cKDTree
 
-from generator.evaluate.metrics import ABSENT, EvaluationError, _quiet, _results, load_ground_truth
+from generator.evaluate.metrics import (
+    ABSENT, EvaluationError, _finite_numbers, _quiet, _results, check_predictions, load_ground_truth,
+)
 
 DEFAULT_KEYPOINT_SIGMA = 0.05  # per keypoint; COCO's 17 person sigmas do not apply to objects
 ADD_THRESHOLDS = [round(0.01 * k, 2) for k in range(1, 21)]  # fractions of the object diameter
@@ -33,6 +35,7 @@ def keypoint_ap(dataset: dict, predictions: list, sigmas: dict[int, np.ndarray])
     others); the mean is ABSENT when there is none.
     """
     gt = load_ground_truth(dataset)
+    check_predictions(gt, predictions, "keypoints")
     per_category = {}
     for category in dataset["categories"]:
         cat = category["id"]
@@ -82,6 +85,9 @@ def pose_accuracy(dataset: dict, predictions: list, model_points: dict[int, np.n
     for k, p in enumerate(predictions):
         if not isinstance(p, dict) or not {"annotation_id", "R", "t"} <= set(p):
             raise EvaluationError(f"pose prediction {k}: needs annotation_id, R and t")
+        if not (isinstance(p["R"], list) and len(p["R"]) == 3 and all(_finite_numbers(row, 3) for row in p["R"])
+                and _finite_numbers(p["t"], 3)):
+            raise EvaluationError(f"pose prediction {k}: R must be 3x3 and t 3 finite numbers")
         by_annotation[p["annotation_id"]] = p
     known = {a["id"] for a in dataset["annotations"]}
     unknown = sorted(set(by_annotation) - known)
