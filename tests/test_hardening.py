@@ -281,6 +281,24 @@ def test_random_extreme_configs_are_refused_in_one_line_or_fully_finite(changes)
     assert min(config.lighting.area_power_w) > 0 and sum(config.objects.classes.values()) > 0
 
 
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.lists(st.tuples(st.sampled_from([k for k in NUMERIC_KEYS if k[0] in ("camera", "objects", "physics")]),
+                                  EXTREMES), min_size=1, max_size=2))
+def test_a_random_config_either_fails_in_one_line_or_gives_a_valid_dataset(tmp_path, changes):
+    raw = {**SMALL, "dataset": {**SMALL["dataset"], "scenes": 1}, "camera": {**SMALL["camera"], "width": 32, "height": 24}}
+    raw = json.loads(json.dumps(raw))
+    for (section, key), value in changes:
+        raw.setdefault(section, {})[key] = value
+    config = Path(tempfile.mkdtemp(dir=tmp_path)) / "random.yaml"
+    config.write_text(yaml.safe_dump(raw), encoding="utf-8")
+    out = config.with_name("ds")
+    code, stderr = run_cli("generate", "--config", config, "--out", out, "--quiet")
+    if code:
+        assert_one_line_error(code, stderr)
+    else:
+        assert validate_dataset(out) == []
+
+
 DAMAGE = st.sampled_from(["flip", "truncate", "delete", "empty"])
 
 
