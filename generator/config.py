@@ -248,6 +248,16 @@ class LightingConfig(Section):
         description="world HDRIs (names of the CC0 studio lights shipped in the bpy wheel)",
     )
     hdri_strength: FloatRange = Field((0.3, 1.0), description="world strength")
+    presets: list[Literal["studio", "hall_led", "ring_light", "window", "hdri"]] = Field(
+        default_factory=lambda: ["studio"],
+        description="lighting set-ups, one drawn per scene: 'studio' (the area lights and world above), "
+                    "'hall_led' (overhead LED panels of a hall), 'ring_light' (a light around the camera lens, "
+                    "moving with it), 'window' (daylight from a window beside the bin), 'hdri' (a bundled world "
+                    "HDRI alone)")
+    color_temperature_k: FloatRange = Field((3000.0, 6500.0), description="colour temperature of the lamps, "
+                                                                          "drawn per scene (daylight: its upper part)")
+    intensity_ev: FloatRange = Field((-1.0, 1.0), description="per scene, every light and the world are scaled by "
+                                                              "2**EV drawn here (auto exposure evens it out)")
 
     @model_validator(mode="after")
     def _physical(self):
@@ -258,8 +268,14 @@ class LightingConfig(Section):
                 raise ValueError(f"{key} must be positive")
         if self.hdri_strength[0] < 0:
             raise ValueError("hdri_strength must be >= 0")
-        if self.area_lights[1] == 0 and self.hdri_strength[1] == 0:
+        if self.area_lights[1] == 0 and self.hdri_strength[1] == 0 and "studio" in self.presets:
             raise ValueError("no area light and a dark world: every image would be black")
+        if not self.presets:
+            raise ValueError("presets must name at least one lighting set-up")
+        if not (1000 <= self.color_temperature_k[0] and self.color_temperature_k[1] <= 12000):
+            raise ValueError("color_temperature_k must lie in [1000, 12000] K")
+        if not (-4 <= self.intensity_ev[0] and self.intensity_ev[1] <= 4):
+            raise ValueError("intensity_ev must lie in [-4, 4] (beyond it noise or clipping outgrow auto exposure)")
         return self
 
     @model_validator(mode="after")
@@ -287,6 +303,9 @@ class RenderConfig(Section):
     light_tree: bool = Field(False, description="Cycles light tree (costs time with few lights)")
     tile_size: int = Field(2048, ge=8, le=8192, description="render tile size in pixels")
     threads: int = Field(0, ge=0, le=1024, description="CPU threads; 0 = all cores")
+    random_textures: bool = Field(False, description="domain randomisation: random two-colour procedural textures "
+                                                     "(noise, stripes, checker, cells, waves) on the bin and the table")
+
 
 
 class LabelsConfig(Section):

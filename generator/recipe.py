@@ -7,7 +7,7 @@ content never depends on which other scenes are generated, or in which process.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -34,6 +34,9 @@ class BinParams:
     roughness: float
     template_blend: str | None = None  # an authored scene (generator.scene_template) replaces the procedural bin
     klt: str | None = None  # a VDA KLT (generator.shapes.klt_mesh) of the size above, in place of the plain container
+    # the scene's bin and table surfaces, drawn with the finishes (sample_surfaces)
+    surface: MaterialParams | None = None
+    table_surface: MaterialParams | None = None
     # that scene's description, from the library (not part of the recipe's record: the path is)
     scene_template: SceneTemplate | None = field(default=None, compare=False, repr=False)
 
@@ -87,6 +90,43 @@ class MaterialParams:
     pattern_color: Vector3 = (0.9, 0.9, 0.9)
     pattern_scale: float = 10.0
     pattern_seed: float = 0.0  # offsets the procedural texture, so two instances differ
+    # the family's finish (FINISHES), drawn per instance from the scene's appearance stream
+    family: str = "plastic"
+    ior: float = 1.5
+    specular: float = 0.5  # Principled "Specular IOR Level" (0.5: the IOR's own reflectance)
+    coat: float = 0.0
+    anisotropic: float = 0.0
+    anisotropic_rotation: float = 0.0
+    sheen: float = 0.0
+    subsurface: float = 0.0
+    subsurface_scale_m: float = 0.0
+    transmission: float = 0.0
+
+
+# Per family, ranges of the finish in physical terms (IOR of the material, gloss of its coating);
+# colour, roughness and metallic come from the template. Moulded PP/ABS ~1.46-1.5, PET 1.57, soda-lime
+# glass 1.52; fruit skin scatters light a few millimetres under a waxy coat; tinplate is bare metal.
+FINISHES = {
+    "plastic": {"ior": (1.46, 1.52), "specular": (0.45, 0.55)},
+    "cardboard": {"ior": (1.45, 1.55), "specular": (0.25, 0.45), "coat": (0.0, 0.25), "sheen": (0.0, 0.15)},
+    "metal": {"ior": (1.5, 1.5), "specular": (0.5, 0.5), "coat": (0.0, 0.3)},
+    "brushed_metal": {"ior": (1.5, 1.5), "specular": (0.5, 0.5), "anisotropic": (0.5, 0.9),
+                      "anisotropic_rotation": (0.0, 1.0)},
+    "rubber": {"ior": (1.5, 1.53), "specular": (0.2, 0.35), "sheen": (0.1, 0.3)},
+    "fruit": {"ior": (1.38, 1.45), "specular": (0.4, 0.6), "coat": (0.05, 0.3), "subsurface": (0.1, 0.3),
+              "subsurface_scale_m": (0.002, 0.006)},
+    "wood": {"ior": (1.5, 1.55), "specular": (0.3, 0.45), "coat": (0.0, 0.2)},
+    "clear_plastic": {"ior": (1.49, 1.58), "specular": (0.5, 0.5), "transmission": (0.95, 1.0)},
+    "glass": {"ior": (1.5, 1.52), "specular": (0.5, 0.5), "transmission": (1.0, 1.0)},
+}
+APPEARANCE_STREAM = 7  # finishes, surfaces and lights draw from rng([seed, scene, 7]): poses never depend on them
+
+
+def sample_finish(material: MaterialParams, family: str, rng: np.random.Generator) -> MaterialParams:
+    """The material with its family's finish drawn (in FINISHES' key order, the same in every process)."""
+    ranges = FINISHES[family]
+    drawn = {key: round(float(rng.uniform(lo, hi)), 6) for key, (lo, hi) in ranges.items()}
+    return replace(material, family=family, **drawn)
 
 
 def sample_dimensions(template: ObjectTemplate, rng: np.random.Generator) -> dict[str, float]:
@@ -110,6 +150,36 @@ def sample_material(template: ObjectTemplate, rng: np.random.Generator) -> Mater
                           round(float(rng.uniform(*dist.pattern_scale)), 6), round(float(rng.uniform(0, 100)), 6))
 
 
+RANDOM_TEXTURES = ("mottled", "stripes", "speckled", "checker", "voronoi", "wave")  # render.random_textures
+
+
+def sample_surfaces(config: Config, table_color: Vector3, rng: np.random.Generator) -> dict[str, MaterialParams]:
+    """Bin and table surfaces of a scene: moulded polypropylene around the configured colour (a
+    little lighter or darker, glossier or more matte, as mouldings and wear vary) and a table whose
+    finish ranges from painted steel to worn laminate; with ``render.random_textures`` both get a
+    random two-colour procedural texture instead (domain randomisation)."""
+    colour = np.asarray(config.bin.color)
+    surfaces = {
+        "surface": MaterialParams(
+            tuple(round(float(c), 6) for c in np.clip(colour * rng.uniform(0.85, 1.15) + rng.uniform(-0.02, 0.02, 3), 0, 1)),
+            round(float(np.clip(config.bin.roughness + rng.uniform(-0.1, 0.1), 0.2, 0.8)), 6), 0.0,
+            family="plastic", ior=round(float(rng.uniform(1.46, 1.5)), 6)),
+        "table_surface": MaterialParams(table_color, round(float(rng.uniform(0.35, 0.9)), 6), 0.0,
+                                        pattern="mottled", pattern_color=table_color,
+                                        pattern_scale=round(float(rng.uniform(1.5, 4.0)), 6),
+                                        pattern_seed=round(float(rng.uniform(0, 100)), 6), family="plastic"),
+    }
+    if config.render.random_textures:
+        for key, surface in surfaces.items():
+            colours = rng.uniform(0.02, 0.9, (2, 3))
+            surfaces[key] = replace(surface, base_color=tuple(round(float(c), 6) for c in colours[0]),
+                                    pattern=RANDOM_TEXTURES[int(rng.integers(len(RANDOM_TEXTURES)))],
+                                    pattern_color=tuple(round(float(c), 6) for c in colours[1]),
+                                    pattern_scale=round(float(rng.uniform(2.0, 60.0)), 6),
+                                    pattern_seed=round(float(rng.uniform(0, 100)), 6))
+    return surfaces
+
+
 @dataclass(frozen=True)
 class ObjectInstance:
     instance_id: int  # >= 1; 0 is "no object" in the instance map
@@ -130,6 +200,11 @@ class AreaLight:
     position: tuple[float, float, float]
     size_m: float
     power_w: float
+    temperature_k: float = 6500.0
+    shape: str = "SQUARE"  # Blender's area shapes: SQUARE, RECTANGLE (size_m x size_y_m), DISK
+    size_y_m: float = 0.0
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where it points
+
 
 
 @dataclass(frozen=True)
@@ -138,6 +213,54 @@ class Lighting:
     hdri: str
     hdri_strength: float
     hdri_rotation_rad: float
+    preset: str = "studio"
+    intensity_ev: float = 0.0  # every light and the world scaled by 2**intensity_ev
+    # a light around the lens, placed at each view's camera (offset along the view axis, metres)
+    camera_light: AreaLight | None = None
+
+
+def _r(value: float) -> float:
+    return round(float(value), 6)
+
+
+def sample_lighting(config: Config, studio: Lighting, bin_params: BinParams, rng: np.random.Generator) -> Lighting:
+    """The scene's lighting preset, drawn from the appearance stream. ``studio`` (the area lights and
+    world drawn from the scene stream, as before presets existed) is the 'studio' preset's set-up."""
+    cfg = config.lighting
+    preset = cfg.presets[int(rng.integers(len(cfg.presets)))]
+
+    def kelvin(at_least: float = 0.0) -> float:  # daylight keeps to the upper part of the range
+        lo, hi = cfg.color_temperature_k
+        return _r(rng.uniform(min(max(lo, at_least), hi), hi))
+
+    ev = _r(rng.uniform(*cfg.intensity_ev))
+    world = dict(hdri=studio.hdri, hdri_rotation_rad=studio.hdri_rotation_rad, preset=preset, intensity_ev=ev)
+    cx, cy = bin_params.centre_xy()
+    if preset == "studio":
+        lights = [replace(light, temperature_k=kelvin()) for light in studio.area_lights]
+        return Lighting(lights, hdri_strength=studio.hdri_strength, **world)
+    if preset == "hall_led":  # a grid of 600 x 600 mm ceiling panels, one colour temperature
+        height, pitch, temperature = rng.uniform(2.6, 3.6), rng.uniform(1.2, 1.8), kelvin()
+        shift = rng.uniform(-0.5, 0.5, 2) * pitch
+        lights = [AreaLight((_r(cx + shift[0] + i * pitch), _r(cy + shift[1] + j * pitch), _r(height)), 0.6,
+                            _r(rng.uniform(150.0, 300.0)), temperature, target=(_r(cx + shift[0] + i * pitch),
+                                                                                 _r(cy + shift[1] + j * pitch), 0.0))
+                  for i in (-1, 0, 1) for j in (-1, 0, 1)]
+        return Lighting(lights, hdri_strength=_r(rng.uniform(0.05, 0.2)), **{**world, "hdri": "interior"})
+    if preset == "ring_light":  # an LED ring around the lens, 2 cm behind it so no camera ray meets it
+        ring = AreaLight((0.0, 0.0, 0.02), _r(rng.uniform(0.1, 0.2)), _r(rng.uniform(4.0, 12.0)), kelvin(5000.0),
+                         shape="DISK")
+        return Lighting([], hdri_strength=_r(rng.uniform(0.03, 0.12)), camera_light=ring, **world)
+    if preset == "window":  # a tall window 1.5-2.5 m to one side, daylight, and the sky around
+        azimuth, distance = rng.uniform(0, 2 * math.pi), rng.uniform(1.5, 2.5)
+        window = AreaLight((_r(cx + distance * math.cos(azimuth)), _r(cy + distance * math.sin(azimuth)),
+                            _r(rng.uniform(1.2, 2.0))), _r(rng.uniform(1.0, 1.6)), _r(rng.uniform(400.0, 900.0)),
+                           kelvin(5500.0), shape="RECTANGLE", size_y_m=_r(rng.uniform(1.2, 1.8)),
+                           target=(_r(cx), _r(cy), _r(bin_params.floor_z())))
+        sky = ("courtyard", "city", "forest")[int(rng.integers(3))]
+        return Lighting([window], hdri_strength=_r(rng.uniform(0.2, 0.6)), **{**world, "hdri": sky})
+    return Lighting([], hdri_strength=_r(rng.uniform(0.6, 1.5)), **world)  # "hdri": the bundled worlds alone
+
 
 
 @dataclass(frozen=True)
@@ -312,6 +435,12 @@ def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> Scen
     )
     grey = float(rng.uniform(0.15, 0.45))
     table_color = tuple(round(grey * float(c), 6) for c in rng.uniform(0.9, 1.05, 3))
+    appearance = np.random.default_rng([config.dataset.seed, scene_id, APPEARANCE_STREAM])
+    objects = [replace(o, material=sample_finish(o.material, library.template(o.template).material.family, appearance))
+               for o in objects]
+    bin_params = replace(bin_params, **sample_surfaces(config, table_color, appearance))
+    lighting = sample_lighting(config, lighting, bin_params, appearance)
+
 
     template = bin_params.template()
     if template is not None and template.cameras:  # the authored camera rig replaces the sampled viewpoints

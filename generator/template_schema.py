@@ -20,7 +20,9 @@ from generator import shapes
 from generator.basics import ConfigError, FloatRange, Vector3
 from generator.paths import TEMPLATES_DIR
 
-PATTERNS = ("plain", "mottled", "label", "stripes", "speckled", "wood")
+PATTERNS = ("plain", "mottled", "label", "stripes", "speckled", "wood", "checker", "voronoi", "wave")
+# Principled BSDF families; generator.recipe.FINISHES gives each its physical ranges per instance.
+FAMILIES = ("plastic", "cardboard", "metal", "brushed_metal", "rubber", "fruit", "wood", "clear_plastic", "glass")
 SHIPPED_DIR = TEMPLATES_DIR / "objects"
 
 
@@ -35,6 +37,7 @@ class MaterialDistribution(BaseModel):
     # second colour of the pattern (label print, stripes, speckles, grain)
     pattern_palette: list[Vector3] = Field(default_factory=lambda: [(0.9, 0.9, 0.9)], min_length=1)
     pattern_scale: FloatRange = (8.0, 12.0)  # pattern frequency in the object's coordinates (per metre / 10)
+    family: Literal[FAMILIES] = "plastic"  # type: ignore[valid-type]  # what the surface is made of
 
 
 class MeshSource(BaseModel):

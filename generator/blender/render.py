@@ -12,6 +12,7 @@ from mathutils import Matrix
 
 from generator import exposure
 from generator.blender import compat
+from generator.blender.scene import CAMERA_LIGHT
 from generator.camera import T_CV_FROM_BLENDER, Intrinsics, blender_camera_params
 from generator.config import CameraConfig, RenderConfig
 from generator.recipe import BinParams, View
@@ -93,6 +94,15 @@ def place_camera(camera_obj, view: View) -> None:
     camera_obj.matrix_world = Matrix((view.T_world_from_cam @ T_CV_FROM_BLENDER).tolist())
 
 
+def _move_camera_light(scene, view: View) -> None:
+    """A camera-mounted light (ring light) goes where the camera goes, at its offset in the camera's frame."""
+    light = scene.objects.get(CAMERA_LIGHT)
+    if light is not None:
+        offset = np.eye(4)
+        offset[:3, 3] = tuple(light["offset_m"])
+        light.matrix_world = Matrix((view.T_world_from_cam @ T_CV_FROM_BLENDER @ offset).tolist())
+
+
 def read_passes(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     try:
         with compat.silenced_output():  # OpenEXR prints its own complaints about a damaged file
@@ -109,6 +119,7 @@ def render_view(scene, camera_obj, view: View, scratch_dir: str, cam_cfg: Camera
     """Render one view; its colour is exposed (fixed or metered on the bin interior) and turned into
     8-bit sRGB by the configured view transform. Depth and instance map do not depend on either."""
     place_camera(camera_obj, view)
+    _move_camera_light(scene, view)
     path = os.path.join(scratch_dir, f"view_{view.view_id:03d}.exr")
     start = time.perf_counter()
     with compat.silenced_output():

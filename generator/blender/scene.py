@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 
 import bpy
 import numpy as np
@@ -12,7 +13,7 @@ from generator import meshes
 from generator.blender import compat
 from generator.camera import T_CV_FROM_BLENDER, look_at
 from generator.library import Library
-from generator.recipe import Lighting, MaterialParams, ObjectInstance, SceneRecipe
+from generator.recipe import AreaLight, Lighting, MaterialParams, ObjectInstance, SceneRecipe
 
 TABLE_HALF_SIZE_M = 1.5
 TABLE_THICKNESS_M = 0.04
@@ -39,21 +40,33 @@ def _principled(name: str, base_color, roughness: float, metallic: float):
     return mat, bsdf
 
 
-def _add_colour_variation(mat, bsdf, scale: float, variation: float) -> None:
-    """Low-frequency procedural mottling, so a flat table does not look synthetic.
+def _finished(name: str, m: MaterialParams):
+    """A Principled BSDF material of ``m``: colour, gloss, its family's finish and its pattern.
 
     Sub-pixel relief (bump noise) was tried and dropped: at these resolutions it only adds noise
     that few samples cannot resolve (it cost time and PSNR in the benchmark).
     """
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    base = tuple(bsdf.inputs["Base Color"].default_value)
-    ramp = nodes.new("ShaderNodeValToRGB")
-    ramp.color_ramp.elements[0].color = tuple(c * (1 - variation) for c in base[:3]) + (1.0,)
-    ramp.color_ramp.elements[1].color = tuple(min(1.0, c * (1 + variation)) for c in base[:3]) + (1.0,)
-    noise = nodes.new("ShaderNodeTexNoise")
-    noise.inputs["Scale"].default_value = scale
-    links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
-    links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    mat, bsdf = _principled(name, m.base_color, m.roughness, m.metallic)
+    inputs = bsdf.inputs
+    inputs["IOR"].default_value = m.ior
+    inputs["Specular IOR Level"].default_value = m.specular
+    inputs["Coat Weight"].default_value = m.coat
+    inputs["Anisotropic"].default_value = m.anisotropic
+    inputs["Anisotropic Rotation"].default_value = m.anisotropic_rotation
+    inputs["Sheen Weight"].default_value = m.sheen
+    inputs["Transmission Weight"].default_value = m.transmission
+    if m.subsurface > 0:  # scattering under the skin takes on the skin's colour
+        inputs["Subsurface Weight"].default_value = m.subsurface
+        inputs["Subsurface Scale"].default_value = m.subsurface_scale_m
+        inputs["Subsurface Radius"].default_value = (1.0, 0.45, 0.25)  # red light travels furthest in tissue
+    if m.anisotropic > 0:  # brushing runs round the object's own z axis (turned and brushed parts), whatever its pose
+        tangent = mat.node_tree.nodes.new("ShaderNodeTangent")
+        tangent.direction_type = "RADIAL"
+        tangent.axis = "Z"
+        mat.node_tree.links.new(tangent.outputs["Tangent"], inputs["Tangent"])
+    if m.pattern != "plain":
+        _add_pattern(mat, bsdf, m)
+    return mat, bsdf
 
 
 def _add_pattern(mat, bsdf, m: MaterialParams) -> None:
@@ -87,6 +100,19 @@ def _add_pattern(mat, bsdf, m: MaterialParams) -> None:
         texture.inputs["Scale"].default_value = m.pattern_scale
         mix.color_ramp.interpolation = "CONSTANT"
         mix.color_ramp.elements[1].position = 0.5
+        factor = texture.outputs["Fac"]
+    elif m.pattern == "checker":
+        texture = nodes.new("ShaderNodeTexChecker")
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        factor = texture.outputs["Fac"]
+    elif m.pattern == "voronoi":
+        texture = nodes.new("ShaderNodeTexVoronoi")
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        factor = texture.outputs["Distance"]
+    elif m.pattern == "wave":
+        texture = nodes.new("ShaderNodeTexWave")
+        texture.inputs["Scale"].default_value = m.pattern_scale
+        texture.inputs["Distortion"].default_value = 8.0
         factor = texture.outputs["Fac"]
     elif m.pattern == "speckled":
         texture = nodes.new("ShaderNodeTexNoise")
@@ -190,7 +216,7 @@ def _apply_appearance(obj, mat, bsdf, found: meshes.Appearance) -> None:
 def build_bin(recipe: SceneRecipe):
     mesh = recipe.bin.mesh()
     obj = mesh_object("bin", mesh.vertices, mesh.faces)
-    mat, _ = _principled("bin_polypropylene", recipe.bin.color, recipe.bin.roughness, 0.0)
+    mat, _ = _finished("bin_polypropylene", recipe.bin.surface)
     obj.data.materials.append(mat)
     return obj
 
@@ -202,8 +228,7 @@ def build_table(recipe: SceneRecipe):
     obj = mesh_object("table", verts, faces)
     # Bullet's BOX shape is centred on the object origin, so the origin must be the box centre.
     obj.location = (0.0, 0.0, -t / 2)
-    mat, bsdf = _principled("table", recipe.table_color, 0.6, 0.0)
-    _add_colour_variation(mat, bsdf, scale=2.0, variation=0.15)
+    mat, _ = _finished("table", recipe.bin.table_surface)
     obj.data.materials.append(mat)
     return obj
 
@@ -216,12 +241,12 @@ def build_object(instance: ObjectInstance, library: Library):
     obj.data.polygons.foreach_set("use_smooth", [True] * len(obj.data.polygons))
     obj.data.set_sharp_from_angle(angle=np.radians(35.0))
     m = instance.material
-    mat, bsdf = _principled(f"mat_{instance.instance_id:03d}", m.base_color, m.roughness, m.metallic)
     found = meshes.appearance(mesh)
-    if found is not None:  # the file's own surface (textures, factors, vertex colours) replaces the palette
+    if found is not None:  # the file's own surface (textures, factors, vertex colours) replaces palette and pattern
+        mat, bsdf = _finished(f"mat_{instance.instance_id:03d}", replace(m, pattern="plain"))
         _apply_appearance(obj, mat, bsdf, found)
-    elif m.pattern != "plain":
-        _add_pattern(mat, bsdf, m)
+    else:
+        mat, _ = _finished(f"mat_{instance.instance_id:03d}", m)
     obj.data.materials.append(mat)
     obj.rotation_mode = "QUATERNION"
     for k, part in enumerate(library.collision_parts(instance.template, instance.dimensions)):
@@ -236,22 +261,39 @@ def place(obj, position, quaternion_wxyz) -> None:
     obj.matrix_world = Matrix.LocRotScale(Vector(position), Quaternion(quaternion_wxyz), Vector((1, 1, 1)))
 
 
+CAMERA_LIGHT = "binsynth_camera_light"  # moved to each view's camera by generator.blender.render
+
+
+def _area_light(name: str, light: AreaLight, scale: float):
+    data = bpy.data.lights.new(name, type="AREA")
+    data.shape = light.shape
+    data.size = light.size_m
+    if light.shape == "RECTANGLE":
+        data.size_y = light.size_y_m
+    data.energy = light.power_w * scale
+    data.use_temperature = True  # Blender's blackbody colour for the lamp's temperature
+    data.temperature = light.temperature_k
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
 def build_lighting(lighting: Lighting) -> None:
+    scale = 2.0 ** lighting.intensity_ev
     for i, light in enumerate(lighting.area_lights):
-        data = bpy.data.lights.new(f"area_{i}", type="AREA")
-        data.size = light.size_m
-        data.energy = light.power_w
-        obj = bpy.data.objects.new(f"area_{i}", data)
-        bpy.context.scene.collection.objects.link(obj)
+        obj = _area_light(f"area_{i}", light, scale)
         # Lights, like cameras, emit along their local -Z: the OpenCV look-at flipped into Blender.
-        obj.matrix_world = Matrix((look_at(np.array(light.position), np.zeros(3)) @ T_CV_FROM_BLENDER).tolist())
+        T = look_at(np.array(light.position), np.array(light.target))
+        obj.matrix_world = Matrix((T @ T_CV_FROM_BLENDER).tolist())
+    if lighting.camera_light is not None:
+        _area_light(CAMERA_LIGHT, lighting.camera_light, scale)["offset_m"] = lighting.camera_light.position
 
     world = bpy.data.worlds.new("world")
     bpy.context.scene.world = world
     compat.ensure_node_tree(world)
     nodes, links = world.node_tree.nodes, world.node_tree.links
     background = nodes["Background"]
-    background.inputs["Strength"].default_value = lighting.hdri_strength
+    background.inputs["Strength"].default_value = lighting.hdri_strength * scale
     env = nodes.new("ShaderNodeTexEnvironment")
     env.image = bpy.data.images.load(compat.studio_world_hdri_path(lighting.hdri), check_existing=True)
     mapping = nodes.new("ShaderNodeMapping")

@@ -7,6 +7,7 @@ collision: convex_hull
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: cardboard
   palette:
   - [0.93, 0.85, 0.35]
   color_jitter: 0.04

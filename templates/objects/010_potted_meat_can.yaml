@@ -7,6 +7,7 @@ collision: convex_hull
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: metal
   palette:
   - [0.12, 0.25, 0.62]
   color_jitter: 0.04

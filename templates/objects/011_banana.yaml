@@ -7,6 +7,7 @@ collision: convex_decomposition
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: fruit
   palette:
   - [0.93, 0.8, 0.2]
   color_jitter: 0.04

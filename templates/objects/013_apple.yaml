@@ -7,6 +7,7 @@ collision: convex_hull
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: fruit
   palette:
   - [0.72, 0.1, 0.08]
   - [0.55, 0.75, 0.15]

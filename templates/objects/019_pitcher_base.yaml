@@ -7,6 +7,7 @@ collision: convex_decomposition
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: plastic
   palette:
   - [0.15, 0.35, 0.75]
   color_jitter: 0.04

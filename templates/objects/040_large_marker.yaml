@@ -7,6 +7,7 @@ collision: convex_hull
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: plastic
   palette:
   - [0.08, 0.08, 0.08]
   color_jitter: 0.04

@@ -7,6 +7,7 @@ collision: convex_decomposition
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: wood
   palette:
   - [0.55, 0.4, 0.25]
   color_jitter: 0.04

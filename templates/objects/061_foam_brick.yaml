@@ -7,6 +7,7 @@ collision: convex_hull
 dimensions:
   scale: [1.0, 1.0]
 material:
+  family: rubber
   palette:
   - [0.8, 0.15, 0.1]
   color_jitter: 0.04

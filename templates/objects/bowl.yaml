@@ -9,6 +9,7 @@ dimensions:
   height_m: [0.04, 0.065]
   wall_m: [0.004, 0.007]
 material:
+  family: plastic
   palette: [[0.92, 0.90, 0.85], [0.55, 0.75, 0.85], [0.85, 0.55, 0.20], [0.25, 0.55, 0.30]]
   color_jitter: 0.05
   roughness: [0.12, 0.4]

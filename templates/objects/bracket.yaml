@@ -10,6 +10,7 @@ dimensions:
   height_m: [0.03, 0.07]
   thickness_m: [0.003, 0.006]
 material:
+  family: brushed_metal
   palette: [[0.62, 0.63, 0.66], [0.25, 0.26, 0.28], [0.75, 0.62, 0.25]]
   color_jitter: 0.03
   roughness: [0.25, 0.45]

@@ -9,6 +9,7 @@ dimensions:
   width_m: [0.03, 0.06]
   height_m: [0.10, 0.18]
 material:
+  family: cardboard
   palette: [[0.80, 0.12, 0.10], [0.95, 0.80, 0.20], [0.15, 0.45, 0.25], [0.20, 0.30, 0.65]]
   color_jitter: 0.04
   roughness: [0.35, 0.55]

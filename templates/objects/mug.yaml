@@ -9,6 +9,7 @@ dimensions:
   height_m: [0.08, 0.105]
   wall_m: [0.004, 0.006]
 material:
+  family: plastic
   palette: [[0.92, 0.92, 0.90], [0.20, 0.30, 0.55], [0.70, 0.15, 0.12], [0.20, 0.20, 0.20]]
   color_jitter: 0.04
   roughness: [0.08, 0.25]

@@ -8,6 +8,7 @@ dimensions:
   radius_m: [0.035, 0.05]
   height_m: [0.025, 0.045]
 material:
+  family: metal
   palette: [[0.78, 0.78, 0.80], [0.80, 0.65, 0.35]]
   color_jitter: 0.04
   roughness: [0.15, 0.35]
