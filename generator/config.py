@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_serializer, model_validator
 
 from generator.basics import ConfigError, FloatRange, IntRange
 
@@ -187,6 +187,12 @@ class ObjectsConfig(Section):
         default_factory=lambda: {"box": 1.0, "can": 1.0, "bottle": 1.0, "mug": 1.0, "bowl": 1.0, "fruit": 1.0},
         description="template name -> sampling weight (templates/objects/<name>.yaml)",
     )
+    fill: float | None = Field(
+        None, ge=0.05, le=0.6,
+        description="instead of count: objects are added until their convex hulls' volume reaches this share of the "
+                    "bin's inner volume, dropped in automatic waves sized to the free volume above the pile "
+                    "(count and waves must then be left out)",
+        exclude_if=lambda fill: fill is None)  # unset, saved configs and run records stay as they were
     waves: int = Field(1, ge=1, le=10, description="drop the objects in this many successive waves")
     spawn_gap_m: float = Field(0.03, ge=0, le=2, description="clearance above the rim (or pile) where spawning starts")
     difficulty_mix: dict[int, float] | None = Field(
@@ -201,6 +207,24 @@ class ObjectsConfig(Section):
                     "layout; each becomes a class named after the file (or folder), with an optional sidecar "
                     "<name>.yaml (or <folder>/binsynth.yaml) setting template fields, units and scale",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_or_count(cls, data):
+        if isinstance(data, dict) and data.get("fill") is not None:
+            for key in ("count", "waves", "difficulty_mix"):
+                if data.get(key) is not None:
+                    raise ValueError(f"fill and {key} exclude each other: fill sets the object count and the waves")
+        return data
+
+    @model_serializer(mode="wrap")
+    def _without_count_when_filled(self, handler):
+        # With fill, count and waves are unused: a saved config leaves them out, so it loads again.
+        data = handler(self)
+        if self.fill is not None:
+            data.pop("count", None)
+            data.pop("waves", None)
+        return data
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -227,7 +251,10 @@ class PhysicsConfig(Section):
     fps: int = Field(60, ge=10, le=1000, description="simulation frames per second")
     substeps_per_frame: int = Field(4, ge=1, le=100, description="rigid-body substeps per frame")
     solver_iterations: int = Field(20, ge=1, le=1000, description="constraint solver iterations")
-    max_frames: int = Field(400, ge=10, description="give up settling after this many frames per wave")
+    max_frames: int = Field(400, ge=10, description="frames a wave may take to settle before it is dropped again")
+    redrops: int = Field(2, ge=0, le=20, description="times a wave that has not settled within max_frames is dropped "
+                                                     "again from new spawn poses (seeded); a scene whose wave "
+                                                     "still does not settle is skipped, never rendered")
     settle_frames: int = Field(8, ge=1, description="consecutive calm frames needed to call a wave settled")
     settle_linear_speed: float = Field(0.02, gt=0, description="calm means every object is slower than this (m/s)")
     settle_angular_speed: float = Field(0.3, gt=0, description="... and turns slower than this (rad/s)")
@@ -236,6 +263,10 @@ class PhysicsConfig(Section):
     restitution: float = Field(0.1, ge=0, le=1, description="bounciness of objects and bin")
     linear_damping: float = Field(0.1, ge=0, le=1, description="share of linear speed lost per second")
     angular_damping: float = Field(0.6, ge=0, le=1, description="share of spin lost per second (rolling resistance)")
+    deactivation: bool = Field(True, description="let Bullet put bodies to sleep once they have stayed below the "
+                                                 "settle speeds for 2 s (they stop jittering and cost nothing)")
+    freeze_settled_waves: bool = Field(True, description="while a wave drops, only it and the wave below move; "
+                                                         "older settled waves are passive colliders")
 
 
 class LightingConfig(Section):

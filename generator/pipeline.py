@@ -11,6 +11,7 @@ import resource
 import shutil
 import tempfile
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -21,10 +22,11 @@ import generator
 from generator.config import Config
 from generator.labels.annotate import SceneObject, ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
+from generator.labels.layout import DIFFICULTY_EMPTY
 from generator.labels.masks import view_masks
 from generator.library import Library
 from generator.recipe import SceneRecipe, sample_scene_recipe
-from generator.records import PhysicsResult, RenderedView, rounded
+from generator.records import PhysicsResult, RenderedView, SceneSkippedWarning, UnsettledScene, rounded
 from generator.writers import atomic, coco, images, layout, order
 
 
@@ -134,8 +136,35 @@ def _generate_scene(scene_id: int, config: Config, library: Library, backend, sc
                     times: StageTimes, on_view) -> None:
     """Build, drop, render and label one scene; it appears under its final name only when complete."""
     recipe = sample_scene_recipe(config, library, scene_id)
-    scene, physics, build_s = backend.build_and_drop(recipe, config, library)
+    try:
+        scene, physics, build_s = backend.build_and_drop(recipe, config, library)
+    except UnsettledScene as exc:
+        _write_skipped_scene(recipe, exc, scenes_root, times)
+        warnings.warn(f"scene {scene_id} skipped: {exc}", SceneSkippedWarning, stacklevel=2)
+        if on_view:  # its views are accounted for, as on a resumed run
+            for view in recipe.views:
+                on_view(scene_id, view.view_id)
+        return
     _write_scene(recipe, scene, physics, build_s, config, library, backend, scenes_root, scratch, times, on_view)
+
+
+def _write_skipped_scene(recipe: SceneRecipe, exc: UnsettledScene, scenes_root: Path, times: StageTimes) -> None:
+    """A scene whose pile would not settle: a finished scene directory with no views, whose record
+    says why (so a resumed run keeps it, merge and validate see a complete scene, and the
+    manifest reports it)."""
+    final_dir = scenes_root / layout.scene_dir_name(recipe.scene_id)
+    partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    times.physics += exc.seconds
+    atomic.write_json(partial / layout.SCENE_TIMING, {"build_s": 0.0, "physics_s": round(exc.seconds, 4),
+                                                      "render_s_per_view": [], "labels_s_per_view": []})
+    atomic.write_json(partial / layout.SCENE_RECORD, {
+        "scene_id": recipe.scene_id, "recipe": recipe.to_dict(), "skipped": str(exc), "objects": [], "removed": [],
+        "physics": {"waves": exc.waves}, "images": [], "annotations": []})
+    atomic.fsync_dir(partial)
+    partial.rename(final_dir)
+    atomic.fsync_dir(scenes_root)
 
 
 def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: float, config: Config, library: Library,
@@ -259,6 +288,7 @@ def finalize(out_dir: Path, config: Config, library: Library, records: list[dict
     manifest = _manifest(config, blender_version, times, removed)
     manifest.update({"scenes": len(records), "views": len(images), "shard": shard.text(),
                      "scene_ids": [r["scene_id"] for r in records]})
+    manifest["settle"] = _settle_report(records)
     manifest["difficulty"] = _difficulty_report(config, [r["recipe"]["target_difficulty"] for r in records],
                                                 [im["difficulty"] for im in images])
     manifest.update(extra or {})
@@ -281,15 +311,33 @@ def _manifest(config: Config, blender_version: str, times: StageTimes, removed: 
     }
 
 
+def _settle_report(records: list[dict]) -> dict:
+    """Frames, re-drops and substeps over all waves of the scenes, and the scenes skipped unsettled."""
+    waves = [w for r in records for w in r["physics"]["waves"]]
+    frames = [w["frames"] for w in waves]
+    dropped = sum(len(r["recipe"]["objects"]) for r in records)
+    return {
+        "waves": len(waves),
+        "frames_total": sum(frames),
+        "frames_per_wave_max": max(frames, default=0),
+        "redrops": sum(w.get("redrops", 0) for w in waves),
+        "objects_dropped": dropped,
+        "left_bin_share": round(sum(len(r["removed"]) for r in records) / max(dropped, 1), 4),
+        "skipped_scenes": [{"scene_id": r["scene_id"], "reason": r["skipped"]} for r in records if "skipped" in r],
+    }
+
+
 def _difficulty_report(config: Config, targets: list, achieved: list[int]) -> dict:
     """The mix asked for (if any), the scenes steered to each level, and the views' achieved levels."""
+    views_levels = range(DIFFICULTY_EMPTY, 6)  # a view with nothing annotated is level 0, so the shares sum to 1
+
     def shares(values) -> dict:
-        counts = {level: values.count(level) for level in range(1, 6)}
+        counts = {level: values.count(level) for level in views_levels}
         total = max(1, len(values))
         return {str(level): round(n / total, 4) for level, n in counts.items()}
 
     mix = config.objects.difficulty_mix
-    report = {"achieved_views": {str(level): achieved.count(level) for level in range(1, 6)},
+    report = {"achieved_views": {str(level): achieved.count(level) for level in views_levels},
               "achieved_share": shares(achieved)}
     if mix:
         total = sum(mix.values())

@@ -12,9 +12,9 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from generator import shapes
-from generator.basics import Vector3
+from generator.basics import ConfigError, Vector3
 from generator.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
-from generator.config import Config
+from generator.config import MAX_OBJECTS, Config
 from generator.library import Library
 from generator.records import rounded
 from generator.scene_template import SceneTemplate
@@ -72,6 +72,11 @@ class BinParams:
             return self.template().half_extents()
         length, width = self._wall_footprint()
         return length / 2 - self.wall_thickness_m, width / 2 - self.wall_thickness_m
+
+    def inner_volume(self) -> float:
+        """Volume of the cavity up to the rim (m^3): the bin's convex hull less its material."""
+        mesh = self.mesh()
+        return float(mesh.convex_hull.volume - mesh.volume)
 
     def inner_floor_half_extents(self) -> tuple[float, float]:
         """Half extents (x, y) of the floor (around centre_xy) that objects are spawned over."""
@@ -284,6 +289,9 @@ class SceneRecipe:
     objects: list[ObjectInstance]
     lighting: Lighting
     views: list[View] = field(default_factory=list)
+    # What a wave's spawn offsets are above: "rim" (the rim, or the pile top once it is higher) or
+    # "pile" (the floor, or the pile top): fill drops each wave into the free space above the pile.
+    spawn_base: str = "rim"
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -308,28 +316,81 @@ def _split_waves(count: int, waves: int) -> list[int]:
     return [i * waves // count for i in range(count)]
 
 
-def _spawn_offsets(radii: list[float], half_x: float, half_y: float, gap: float,
-                   rng: np.random.Generator) -> list[tuple[float, float, float]]:
-    """Non-overlapping bounding spheres above the floor footprint, packed bottom-up.
+# Fill: the share of a pile's bulk volume its objects' convex hulls take (measured on dropped
+# piles of the default classes, 0.61-0.70, bench/RESULTS.md), and the share of the free volume
+# above the pile one wave may take.
+PILE_PACKING = 0.65
+WAVE_SHARE = 0.5
+MIN_FREE_SHARE = 0.1  # a heap can rise above the rim's plane: later waves never plan on less free volume
+# Spawn boxes fill about this share of their column (_spawn_offsets); a wave's column is kept
+# within two bin depths, so no wave falls from high up (fast impacts need more substeps), while
+# waves stay few (each takes 60-180 frames to settle, however small).
+SPAWN_PACKING = 0.45
+SPAWN_COLUMN_DEPTHS = 2
+FILL_SPAWN_FOOTPRINT = 0.8  # fill waves land on a pile near the rim: spawned off the walls, they roll inwards
 
-    Largest objects are placed first; the spawn volume grows upwards whenever a sphere finds no
-    free spot, so the drop stays as low as the footprint allows.
+
+def _fill_waves(hull_volumes: list[float], box_volumes: list[float], inner_volume: float,
+                column_m3: float) -> list[int]:
+    """Waves for a fill: each wave's bulk (hull volume / PILE_PACKING) is at most WAVE_SHARE of the
+    free volume left above the waves before it, so the pile grows to the rim, not over it; and its
+    spawn boxes fit a column of ``column_m3``."""
+    waves, wave, in_wave, spawn, pile = [], 0, 0.0, 0.0, 0.0
+    for hull, box in zip(hull_volumes, box_volumes):
+        bulk = hull / PILE_PACKING
+        free = max(inner_volume - pile, MIN_FREE_SHARE * inner_volume)
+        if in_wave and (in_wave + bulk > WAVE_SHARE * free or spawn + box > SPAWN_PACKING * column_m3):
+            wave, pile, in_wave, spawn = wave + 1, pile + in_wave, 0.0, 0.0
+        waves.append(wave)
+        in_wave += bulk
+        spawn += box
+    return waves
+
+
+SPAWN_CANDIDATES = 32
+SPAWN_CLEARANCE_M = 0.002
+
+
+def rotation_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
+    """3x3 rotation of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _spawn_offsets(boxes: list[tuple[np.ndarray, np.ndarray]], half_x: float, half_y: float, gap: float,
+                   rng: np.random.Generator) -> list[tuple[float, float, float]]:
+    """Spawn offsets for objects whose rotated vertices span the boxes (lo, hi) around their origin:
+    disjoint boxes over the floor footprint, stacked bottom-up. Each box goes to the lowest of
+    SPAWN_CANDIDATES random spots (x, y) at the height where it clears the boxes placed before it;
+    largest first. A dense heap, so a wave falls from as low as it can (slow impacts settle sooner
+    and need fewer substeps). Disjoint boxes mean the objects do not overlap either.
     """
-    order = sorted(range(len(radii)), key=lambda i: -radii[i])
-    placed: list[tuple[np.ndarray, float]] = []
-    offsets: list[tuple[float, float, float] | None] = [None] * len(radii)
-    ceiling = 0.0
+    order = sorted(range(len(boxes)), key=lambda i: -float(np.prod(boxes[i][1] - boxes[i][0])))
+    placed_lo, placed_hi = np.empty((0, 3)), np.empty((0, 3))
+    offsets: list[tuple[float, float, float] | None] = [None] * len(boxes)
+    c = SPAWN_CLEARANCE_M
     for i in order:
-        r = radii[i]
-        lim_x, lim_y = max(half_x - r, 0.0), max(half_y - r, 0.0)
-        for attempt in range(10_000):
-            if attempt and attempt % 40 == 0:
-                ceiling += 0.5 * r
-            p = np.array([rng.uniform(-lim_x, lim_x), rng.uniform(-lim_y, lim_y), gap + r + rng.uniform(0, ceiling)])
-            if all(np.linalg.norm(p - q) >= r + rq + 0.002 for q, rq in placed):
-                break
-        placed.append((p, r))
-        offsets[i] = tuple(round(float(c), 9) for c in p)
+        lo, hi = boxes[i]
+        ranges = []
+        for axis, half in ((0, half_x), (1, half_y)):
+            low, high = -half - lo[axis], half - hi[axis]
+            ranges.append((low, high) if low <= high else ((low + high) / 2,) * 2)
+        xy = np.column_stack([rng.uniform(*ranges[0], SPAWN_CANDIDATES), rng.uniform(*ranges[1], SPAWN_CANDIDATES)])
+        z = np.full(SPAWN_CANDIDATES, gap - lo[2])
+        if len(placed_lo):
+            overlaps = np.ones((SPAWN_CANDIDATES, len(placed_lo)), bool)
+            for axis in (0, 1):
+                overlaps &= (xy[:, axis, None] + lo[axis] < placed_hi[None, :, axis] + c) & \
+                            (xy[:, axis, None] + hi[axis] > placed_lo[None, :, axis] - c)
+            rest = np.where(overlaps, placed_hi[None, :, 2] + c - lo[2], -np.inf)
+            z = np.maximum(z, rest.max(axis=1))
+        k = int(np.argmin(z))
+        offset = np.round([xy[k, 0], xy[k, 1], z[k]], 9)
+        offsets[i] = tuple(float(v) for v in offset)
+        placed_lo = np.vstack([placed_lo, offset + lo])
+        placed_hi = np.vstack([placed_hi, offset + hi])
     return offsets  # type: ignore[return-value]
 
 
@@ -382,32 +443,90 @@ def sample_view(config: Config, bin_params: BinParams, rng: np.random.Generator,
     return View(view_id, intrinsics_from_config(cam), look_at(position, look_at_point))
 
 
+def _bin_params(config: Config, library: Library) -> BinParams:
+    return BinParams(**config.bin.model_dump(), scene_template=library.scene_template)
+
+
+def _spawn_gap(config: Config, target: int | None) -> float:
+    return config.objects.spawn_gap_m * (LEVEL_STEERING[target][2] if target else 1.0)
+
+
+def _draft(template: ObjectTemplate, rng: np.random.Generator) -> tuple:
+    """(template, dimensions, material, spawn rotation) of one object."""
+    dims = {k: round(v, 9) for k, v in sample_dimensions(template, rng).items()}
+    return template, dims, sample_material(template, rng), random_quaternion(rng)
+
+
+def _spawn_box(library: Library, name: str, dimensions: dict, quaternion) -> tuple[np.ndarray, np.ndarray]:
+    """Extent (lo, hi) of the object's vertices in its spawn rotation, around its origin (centre of mass)."""
+    vertices = library.geometry(name, dimensions).mesh.vertices @ rotation_matrix(quaternion).T
+    return vertices.min(axis=0), vertices.max(axis=0)
+
+
+def _fill_drafts(config: Config, library: Library, bin_params: BinParams, rng: np.random.Generator) -> tuple[list, list]:
+    """Objects drawn one by one until their convex hulls' volume reaches the fill share of the
+    bin's inner volume; and their waves."""
+    names = sorted(n for n, w in config.objects.classes.items() if w > 0)
+    weights = np.array([config.objects.classes[n] for n in names], dtype=float)
+    inner = bin_params.inner_volume()
+    target = config.objects.fill * inner
+    drafts, hulls = [], []
+    while sum(hulls) < target:
+        if len(drafts) == MAX_OBJECTS:
+            raise ConfigError(f"objects.fill: {config.objects.fill} of this bin takes more than {MAX_OBJECTS} objects "
+                              f"of these classes (the most a scene can hold): lower fill or use larger classes")
+        draft = _draft(library.template(names[int(rng.choice(len(names), p=weights / weights.sum()))]), rng)
+        drafts.append(draft)
+        hulls.append(float(library.geometry(draft[0].name, draft[1]).mesh.convex_hull.volume))
+    half_x, half_y = (FILL_SPAWN_FOOTPRINT * h for h in bin_params.inner_floor_half_extents())
+    column = 4 * half_x * half_y * SPAWN_COLUMN_DEPTHS * (bin_params.rim_z() - bin_params.floor_z())
+    boxes = [float(np.prod(np.subtract(*_spawn_box(library, t.name, d, q)[::-1]))) for t, d, _, q in drafts]
+    return drafts, _fill_waves(hulls, boxes, inner, column)
+
+
+def _wave_offsets(bin_params: BinParams, boxes: list, spawn_gap: float, fill: bool,
+                  rng: np.random.Generator) -> list[tuple[float, float, float]]:
+    """Spawn offsets of one wave's objects: x, y in world, z above the wave's spawn base."""
+    half_x, half_y = (h * (FILL_SPAWN_FOOTPRINT if fill else 1.0) for h in bin_params.inner_floor_half_extents())
+    cx, cy = bin_params.centre_xy()
+    return [(round(x + cx, 9), round(y + cy, 9), z) for x, y, z in _spawn_offsets(boxes, half_x, half_y, spawn_gap, rng)]
+
+
+def redrop_spawn(config: Config, library: Library, recipe: SceneRecipe, wave: int,
+                 attempt: int) -> dict[int, tuple[tuple[float, float, float], tuple[float, float, float, float]]]:
+    """New spawn offsets and rotations for a wave that did not settle (attempt 1, 2, ...), drawn
+    only from ``default_rng([seed, scene_id, 1000 + attempt, wave])``: the same in every process.
+    Returns instance_id -> (offset, quaternion)."""
+    rng = np.random.default_rng([recipe.seed, recipe.scene_id, 1000 + attempt, wave])
+    members = [i for i in recipe.objects if i.wave == wave]
+    quaternions = [tuple(round(float(c), 9) for c in random_quaternion(rng)) for _ in members]
+    offsets = _wave_offsets(recipe.bin, [_spawn_box(library, i.template, i.dimensions, q)
+                                         for i, q in zip(members, quaternions)],
+                            _spawn_gap(config, recipe.target_difficulty), recipe.spawn_base == "pile", rng)
+    return {i.instance_id: (o, q) for i, o, q in zip(members, offsets, quaternions)}
+
+
 def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> SceneRecipe:
     rng = np.random.default_rng([config.dataset.seed, scene_id])
-    bin_params = BinParams(**config.bin.model_dump(), scene_template=library.scene_template)
-    half_x, half_y = bin_params.inner_floor_half_extents()
+    bin_params = _bin_params(config, library)
 
     mix = config.objects.difficulty_mix
     target = target_level(mix, scene_id) if mix else None
-    chosen = _choose_classes(config, rng, target)
-    count = len(chosen)
-    spawn_gap = config.objects.spawn_gap_m * (LEVEL_STEERING[target][2] if target else 1.0)
-    waves = _split_waves(count, config.objects.waves)
-
-    drafts = []
-    for name in chosen:
-        template = library.template(name)
-        dims = sample_dimensions(template, rng)
-        dims = {k: round(v, 9) for k, v in dims.items()}
-        drafts.append((template, dims, sample_material(template, rng), random_quaternion(rng)))
-    radii = [float(np.linalg.norm(library.geometry(t.name, d).mesh.vertices, axis=1).max()) for t, d, _, _ in drafts]
+    spawn_gap = _spawn_gap(config, target)
+    if config.objects.fill is None:
+        drafts = [_draft(library.template(name), rng) for name in _choose_classes(config, rng, target)]
+        waves = _split_waves(len(drafts), config.objects.waves)
+    else:
+        drafts, waves = _fill_drafts(config, library, bin_params, rng)
+    count = len(drafts)
+    boxes = [_spawn_box(library, t.name, d, q) for t, d, _, q in drafts]
 
     offsets: list = [None] * count
     for wave in sorted(set(waves)):
         members = [i for i in range(count) if waves[i] == wave]
-        cx, cy = bin_params.centre_xy()
-        for i, (x, y, z) in zip(members, _spawn_offsets([radii[i] for i in members], half_x, half_y, spawn_gap, rng)):
-            offsets[i] = (round(x + cx, 9), round(y + cy, 9), z)
+        for i, offset in zip(members, _wave_offsets(bin_params, [boxes[i] for i in members], spawn_gap,
+                                                    config.objects.fill is not None, rng)):
+            offsets[i] = offset
 
     objects = [
         ObjectInstance(
@@ -448,4 +567,5 @@ def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> Scen
                  for view_id in range(config.dataset.views_per_scene)]
     else:
         views = [sample_view(config, bin_params, rng, view_id) for view_id in range(config.dataset.views_per_scene)]
-    return SceneRecipe(scene_id, config.dataset.seed, target, bin_params, table_color, objects, lighting, views)
+    return SceneRecipe(scene_id, config.dataset.seed, target, bin_params, table_color, objects, lighting, views,
+                       spawn_base="rim" if config.objects.fill is None else "pile")

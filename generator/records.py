@@ -20,6 +20,20 @@ class SceneError(RuntimeError):
     """A scene that cannot be produced (e.g. every object fell out of the bin)."""
 
 
+class UnsettledScene(SceneError):
+    """A wave that did not come to rest within its frames and re-drops: the scene is skipped, never
+    rendered. ``waves`` holds the settle record up to and including that wave."""
+
+    def __init__(self, message: str, waves: list[dict], seconds: float):
+        super().__init__(message)
+        self.waves = waves
+        self.seconds = seconds
+
+
+class SceneSkippedWarning(UserWarning):
+    """A scene left out of the dataset, with the reason (e.g. a pile that would not settle)."""
+
+
 @dataclass
 class RenderedView:
     view_id: int
@@ -40,7 +54,8 @@ class RemovedObject:
 class PhysicsResult:
     poses: dict[int, np.ndarray]  # instance_id -> 4x4 T_world_from_object, objects kept in the bin
     removed: list[RemovedObject]
-    waves: list[dict]  # {wave, frames, settled}
+    # per wave: {wave, objects, frames (all frames simulated, re-drops included), settled, redrops, substeps}
+    waves: list[dict]
     seconds: float
 
 

@@ -15,8 +15,8 @@ import numpy as np
 from generator.blender import compat, physics, render, scene as scene_build
 from generator.config import Config
 from generator.library import Library
-from generator.recipe import SceneRecipe
-from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError
+from generator.recipe import SceneRecipe, redrop_spawn
+from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError, UnsettledScene
 
 FLOOR_TOLERANCE_M = 0.01  # a centre of mass this far below the floor top has fallen through
 ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an authored scene
@@ -33,10 +33,15 @@ def _world_vertices(obj) -> np.ndarray:
 
 def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
-    rim_x, rim_y = b.inner_rim_half_extents()
-    cx, cy = b.centre_xy()
-    if abs(position[0] - cx) > rim_x or abs(position[1] - cy) > rim_y:  # centre of mass outside the inner rim
-        return "outside the bin"
+    template = b.template()
+    if template is not None:
+        if not template.holds(position):  # an authored bin of any shape: what lies below the centre of mass
+            return "outside the bin"
+    else:
+        rim_x, rim_y = b.inner_rim_half_extents()
+        cx, cy = b.centre_xy()
+        if abs(position[0] - cx) > rim_x or abs(position[1] - cy) > rim_y:  # centre of mass outside the inner rim
+            return "outside the bin"
     if position[2] < b.floor_z() - FLOOR_TOLERANCE_M:
         return "below the bin floor"
     return None
@@ -88,8 +93,48 @@ def build_scene(recipe: SceneRecipe, library: Library) -> BuiltScene:
                       {inst.instance_id: scene_build.build_object(inst, library) for inst in recipe.objects})
 
 
+def _thinnest_piece_m(library: Library, recipe: SceneRecipe) -> float:
+    """Thinnest collision piece of the scene's objects: its smallest width across a face normal
+    of its hull (a bracket's sheet, a bowl's wall segment)."""
+    widths = []
+    for inst in recipe.objects:
+        for piece in library.collision_parts(inst.template, inst.dimensions) or [library.mesh(inst.template, inst.dimensions)]:
+            hull = piece.convex_hull
+            extent = hull.vertices @ hull.face_normals.T
+            widths.append(float((extent.max(axis=0) - extent.min(axis=0)).min()))
+    return min(widths)
+
+
+def _outside_mask(recipe: SceneRecipe):
+    """positions (n, 3) -> bodies that have left the bin for good: outside the rim's footprint and
+    below the rim (so they cannot be on their way in)."""
+    rim_x, rim_y = recipe.bin.inner_rim_half_extents()
+    cx, cy = recipe.bin.centre_xy()
+    rim_z = recipe.bin.rim_z()
+
+    def gone(p: np.ndarray) -> np.ndarray:
+        outside = (np.abs(p[:, 0] - cx) > rim_x) | (np.abs(p[:, 1] - cy) > rim_y)
+        return (outside & (p[:, 2] < rim_z)) | (p[:, 2] < recipe.bin.floor_z() - FLOOR_TOLERANCE_M)
+    return gone
+
+
+def _remove(obj) -> None:
+    for part in list(obj.children):
+        bpy.data.objects.remove(part, do_unlink=True)
+    bpy.data.objects.remove(obj, do_unlink=True)
+
+
 def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library: Library) -> PhysicsResult:
-    """Drop the objects wave by wave; objects that end outside the bin are deleted and reported."""
+    """Drop the objects wave by wave onto the pile; objects that end outside the bin are deleted
+    and reported.
+
+    A wave that does not settle within ``physics.max_frames`` is dropped again from new spawn
+    poses (``recipe.redrop_spawn``, seeded by the scene and the attempt) up to
+    ``physics.redrops`` times; if it still does not settle, ``UnsettledScene`` is raised, so an
+    unsettled pile is never returned. With ``physics.freeze_settled_waves`` only the wave just
+    dropped and the one below it move; older waves are passive colliders.
+    """
+    cfg = config.physics
     objects = built.objects
     start = time.perf_counter()
     # Bullet's BOX is centred on the origin: right for the procedural table, not for an authored one.
@@ -99,36 +144,73 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
     bodies = {objects[i.instance_id].name: physics.BodyParams(library.mass_kg(i.template, i.dimensions),
                                                               library.template(i.template).friction)
               for i in recipe.objects}
-    dropped: list = []
-    waves = []
-    for wave in sorted({i.wave for i in recipe.objects}):
-        base = recipe.bin.rim_z()
-        if dropped:
-            base = max(base, max(float(_world_vertices(o)[:, 2].max()) for o in dropped))
-        members = [i for i in recipe.objects if i.wave == wave]
-        for inst in members:
-            x, y, dz = inst.spawn_offset
-            scene_build.place(objects[inst.instance_id], (x, y, base + dz), inst.spawn_quaternion)
-            dropped.append(objects[inst.instance_id])
-        with compat.silenced_output():
-            report = physics.simulate_wave(scene, dropped, bodies, passive, config.physics, wave)
-        waves.append({"wave": report.wave, "frames": report.frames, "settled": report.settled})
+    instance_ids = {obj.name: instance_id for instance_id, obj in objects.items()}
+    proxies = [p.name for p in (physics.add_hull_proxy(obj) for obj in objects.values()) if p is not None]
+    try:
+        return _drop_waves(scene, objects, instance_ids, passive, bodies, recipe, config, library, start)
+    finally:  # the reduced hulls are for Bullet only: nothing after the drop sees them
+        for name in proxies:
+            if name in bpy.data.objects:  # not deleted with an object that left the bin
+                bpy.data.objects.remove(bpy.data.objects[name], do_unlink=True)
 
-    poses, removed = {}, []
-    for inst in recipe.objects:
-        obj = objects[inst.instance_id]
-        pose = scene_build.object_matrix_world(obj)
-        reason = _outside_bin_reason(pose[:3, 3], recipe)
-        if reason:
-            removed.append(RemovedObject(inst.instance_id, reason))
-            for part in list(obj.children):
-                bpy.data.objects.remove(part, do_unlink=True)
-            bpy.data.objects.remove(obj, do_unlink=True)
-        else:
-            poses[inst.instance_id] = pose
+
+def _drop_waves(scene, objects: dict, instance_ids: dict, passive: dict, bodies: dict, recipe: SceneRecipe,
+                config: Config, library: Library, start: float) -> PhysicsResult:
+    cfg = config.physics
+    thinnest = _thinnest_piece_m(library, recipe)
+    gone = _outside_mask(recipe)
+    floor = recipe.bin.floor_z()
+
+    removed: list[RemovedObject] = []
+    kept: dict[int, list] = {}  # wave -> its objects still in the bin
+    waves: list[dict] = []
+    for wave in sorted({i.wave for i in recipe.objects}):
+        members = [i for i in recipe.objects if i.wave == wave]
+        lower = [o for w, objs in kept.items() for o in objs]
+        moving = kept.get(wave - 1, []) if cfg.freeze_settled_waves else lower
+        frozen = [o for o in lower if o not in moving]
+        base = recipe.bin.rim_z() if recipe.spawn_base == "rim" else floor
+        if lower:
+            base = max(base, max(float(_world_vertices(o)[:, 2].max()) for o in lower))
+        before = {o.name: o.matrix_world.copy() for o in moving}
+        spawn = {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in members}
+        frames = 0
+        for attempt in range(cfg.redrops + 1):
+            if attempt:  # the failed try may have shifted the pile below: start from it as it was
+                spawn = redrop_spawn(config, library, recipe, wave, attempt)
+                for obj in moving:
+                    obj.matrix_world = before[obj.name]
+            for inst in members:
+                (x, y, dz), quaternion = spawn[inst.instance_id]
+                scene_build.place(objects[inst.instance_id], (x, y, base + dz), quaternion)
+            top = max(base + spawn[i.instance_id][0][2] for i in members)
+            substeps = physics.substeps_for(cfg, thinnest, top - floor)
+            with compat.silenced_output():
+                report = physics.simulate_wave(scene, moving + [objects[i.instance_id] for i in members], frozen,
+                                               bodies, passive, cfg, wave, substeps, gone)
+            frames += report.frames
+            if report.settled:
+                break
+        waves.append({"wave": wave, "objects": len(members), "frames": frames, "settled": report.settled,
+                      "redrops": attempt, "substeps": substeps})
+        if not report.settled:
+            raise UnsettledScene(f"wave {wave} did not settle within {cfg.max_frames} "
+                                 f"frames in {cfg.redrops + 1} drops", waves, time.perf_counter() - start)
+        # Objects that left the bin are removed now, so later waves neither wait for nor land on them.
+        kept[wave] = [objects[i.instance_id] for i in members]
+        for objs in kept.values():
+            for obj in list(objs):
+                reason = _outside_bin_reason(scene_build.object_matrix_world(obj)[:3, 3], recipe)
+                if reason:
+                    objs.remove(obj)
+                    removed.append(RemovedObject(instance_ids[obj.name], reason))
+                    _remove(obj)
+
+    poses = {instance_ids[o.name]: scene_build.object_matrix_world(o) for objs in kept.values() for o in objs}
     if not poses:
         raise SceneError(f"scene {recipe.scene_id}: every object ended outside the bin")
-    return PhysicsResult(poses, removed, waves, time.perf_counter() - start)
+    removed.sort(key=lambda r: r.instance_id)
+    return PhysicsResult(dict(sorted(poses.items())), removed, waves, time.perf_counter() - start)
 
 
 def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -> Iterator[RenderedView]:

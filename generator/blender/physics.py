@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+import trimesh
 
 from generator.blender import compat
 from generator.config import PhysicsConfig
+
+# Bullet's convex-hull support function is linear in the hull's points: a 642-point fruit cost
+# 15x a box per frame (bench/RESULTS.md). Hulls with more points collide as a reduced hull.
+MAX_HULL_POINTS = 48
+HULL_PROXY_SUFFIX = "_collision_hull"
+GRAVITY = 9.81
+
 
 @dataclass(frozen=True)
 class BodyParams:
@@ -30,6 +40,56 @@ def _speeds(prev: np.ndarray, cur: np.ndarray, fps: int) -> tuple[float, float]:
     return float(linear.max()), float((np.arccos(cos) * fps).max())
 
 
+def reduced_hull(points: np.ndarray, limit: int = MAX_HULL_POINTS) -> trimesh.Trimesh | None:
+    """The convex hull of ``limit`` of the hull's points spread by farthest-point sampling, or
+    None when the hull has no more points than that. Deterministic: it starts at the hull
+    point farthest from the centroid (lowest index on ties)."""
+    hull = trimesh.convex.convex_hull(points)
+    vertices = np.asarray(hull.vertices)
+    if len(vertices) <= limit:
+        return None
+    chosen = [int(np.argmax(np.linalg.norm(vertices - vertices.mean(axis=0), axis=1)))]
+    distance = np.linalg.norm(vertices - vertices[chosen[0]], axis=1)
+    while len(chosen) < limit:
+        chosen.append(int(np.argmax(distance)))
+        distance = np.minimum(distance, np.linalg.norm(vertices - vertices[chosen[-1]], axis=1))
+    return trimesh.convex.convex_hull(vertices[chosen])
+
+
+def add_hull_proxy(obj):
+    """Give a convex body (no collision parts) with a many-point hull a hidden child holding its
+    reduced hull, so it collides as that one-part compound. The child's points lie on the
+    object's surface, so contacts stay within the hull's sag (about 1 mm on a 4 cm fruit).
+    Returns the child, or None when the body needs none."""
+    if list(obj.children):
+        return None
+    mesh = obj.data
+    local = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", local)
+    hull = reduced_hull(local.reshape(-1, 3))
+    if hull is None:
+        return None
+    import bpy
+
+    data = bpy.data.meshes.new(obj.name + HULL_PROXY_SUFFIX)
+    data.from_pydata(hull.vertices.tolist(), [], hull.faces.tolist())
+    child = bpy.data.objects.new(obj.name + HULL_PROXY_SUFFIX, data)
+    obj.users_collection[0].objects.link(child)
+    child.parent = obj  # at identity parent inverse: the child's vertices are in the object's frame
+    child.hide_render = True
+    child.display_type = "WIRE"
+    return child
+
+
+def substeps_for(cfg: PhysicsConfig, smallest_extent_m: float, fall_height_m: float) -> int:
+    """Substeps per frame so that a body falling ``fall_height_m`` moves at most the smallest
+    object's thinnest extent per substep (a thin part must not pass through another in one step);
+    never fewer than the config's."""
+    speed = math.sqrt(2 * GRAVITY * max(fall_height_m, 0.0))
+    needed = math.ceil(speed / (cfg.fps * max(smallest_extent_m, 1e-4)))
+    return int(min(max(cfg.substeps_per_frame, needed), 100))
+
+
 def _setup_body(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, params: BodyParams | None = None,
                 mass: bool = True) -> None:
     body = compat.rigid_body_add(world, obj, body_type)
@@ -42,33 +102,52 @@ def _setup_body(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, para
     body.angular_damping = cfg.angular_damping
     if params is not None and mass:
         body.mass = params.mass_kg
+    if body_type == "ACTIVE" and cfg.deactivation:
+        # Bullet puts a body to sleep once it has stayed below these speeds for 2 s (its
+        # deactivation time): the calm thresholds, so a sleeping body is a calm one that no
+        # longer jitters or costs solver time.
+        body.use_deactivation = True
+        body.deactivate_linear_velocity = cfg.settle_linear_speed
+        body.deactivate_angular_velocity = cfg.settle_angular_speed
 
 
-def simulate_wave(scene, dynamic: list, bodies: dict, passive: dict, cfg: PhysicsConfig, wave: int) -> WaveReport:
-    """Drop ``dynamic`` objects from their current poses onto ``passive`` ones; leave them as static poses.
+def _add_object(world, obj, body_type: str, cfg: PhysicsConfig, params: BodyParams) -> None:
+    """A dropped object: the compound of its children's convex hulls if it has children, else its hull."""
+    parts = list(obj.children)
+    _setup_body(world, obj, body_type, "COMPOUND" if parts else "CONVEX_HULL", cfg, params)
+    for part in parts:  # Bullet's compound takes its friction from the children
+        _setup_body(world, part, body_type, "CONVEX_HULL", cfg, params, mass=False)
 
-    passive maps object -> collision shape. A dynamic object with children collides as the
-    compound of its children's convex hulls, otherwise as its own convex hull. After the run the rigid-body world is removed and the
-    final transforms are written back as plain object transforms, so rendering never depends on
-    the point cache or the current frame.
+
+def simulate_wave(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig, wave: int,
+                  substeps: int, gone: Callable[[np.ndarray], np.ndarray]) -> WaveReport:
+    """Drop ``dynamic`` objects from their current poses onto ``frozen`` objects (settled lower
+    waves, now passive colliders) and ``passive`` ones (object -> collision shape); leave them as
+    static poses.
+
+    The wave is settled when every dynamic body stays below the calm speeds for
+    ``settle_frames`` frames, within ``max_frames``; bodies for which ``gone`` (an (n, 3) array
+    of positions -> bool mask) is true have left the bin and are not waited for (one rolling
+    over the table would otherwise hold up the pile). After the run the rigid-body world is
+    removed and the final transforms are written back as plain object transforms, so rendering
+    never depends on the point cache or the current frame.
     """
     scene.render.fps = cfg.fps
     scene.render.fps_base = 1.0
     scene.frame_start = 1
     scene.frame_end = cfg.max_frames + 1
     world = compat.rigid_body_world_add(scene)
-    world.substeps_per_frame = cfg.substeps_per_frame
+    world.substeps_per_frame = substeps
     world.solver_iterations = cfg.solver_iterations
     world.use_split_impulse = True
     world.point_cache.frame_start = 1
     world.point_cache.frame_end = cfg.max_frames + 1
     for obj, shape in passive.items():
         _setup_body(world, obj, "PASSIVE", shape, cfg)
+    for obj in frozen:
+        _add_object(world, obj, "PASSIVE", cfg, bodies[obj.name])
     for obj in dynamic:
-        parts = list(obj.children)
-        _setup_body(world, obj, "ACTIVE", "COMPOUND" if parts else "CONVEX_HULL", cfg, bodies[obj.name])
-        for part in parts:  # Bullet's compound takes its friction from the children
-            _setup_body(world, part, "ACTIVE", "CONVEX_HULL", cfg, bodies[obj.name], mass=False)
+        _add_object(world, obj, "ACTIVE", cfg, bodies[obj.name])
 
     scene.frame_set(1)
     previous = np.array([np.array(o.matrix_world) for o in dynamic])
@@ -77,7 +156,8 @@ def simulate_wave(scene, dynamic: list, bodies: dict, passive: dict, cfg: Physic
         frame += 1
         scene.frame_set(frame)
         current = np.array([np.array(o.matrix_world) for o in dynamic])
-        linear, angular = _speeds(previous, current, cfg.fps)
+        watched = ~gone(current[:, :3, 3])
+        linear, angular = _speeds(previous[watched], current[watched], cfg.fps) if watched.any() else (0.0, 0.0)
         previous = current
         calm = calm + 1 if (linear < cfg.settle_linear_speed and angular < cfg.settle_angular_speed) else 0
         if calm >= cfg.settle_frames:
