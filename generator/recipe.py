@@ -67,9 +67,10 @@ class BinParams:
         return self.template().floor_z() if self.template_blend else self.floor_thickness_m
 
     def inner_rim_half_extents(self) -> tuple[float, float]:
-        """Half extents (x, y) of the opening at the rim, around centre_xy: what counts as inside the bin."""
+        """Half extents (x, y) of the opening at the rim, around centre_xy: what counts as inside the bin
+        (an authored bin's whole footprint: its own shape decides, ``SceneTemplate.holds``)."""
         if self.template_blend:
-            return self.template().half_extents()
+            return self.template().footprint_half_extents()
         length, width = self._wall_footprint()
         return length / 2 - self.wall_thickness_m, width / 2 - self.wall_thickness_m
 
@@ -81,7 +82,7 @@ class BinParams:
     def inner_floor_half_extents(self) -> tuple[float, float]:
         """Half extents (x, y) of the floor (around centre_xy) that objects are spawned over."""
         if self.template_blend:
-            return self.template().half_extents()
+            return self.template().spawn_half_extents()
         return shapes.bin_inner_floor_half_extents(*self._wall_footprint(), self.height_m,
                                                    self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)
 

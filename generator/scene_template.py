@@ -20,6 +20,7 @@ import trimesh
 from generator.basics import ConfigError
 
 ROLES = ("bin", "table", "spawn_volume", "camera", "light")
+RIM_CLEARANCE_M = 0.001  # a centre of mass this close to the rim's height lies on the rim, not in the bin
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,19 @@ class SceneTemplate:
     def bin_mesh(self) -> trimesh.Trimesh:
         return trimesh.Trimesh(self.bin_vertices, self.bin_faces, process=False)
 
+    @cached_property  # asked once per object per scene, with its ray intersector
+    def _shared_mesh(self) -> trimesh.Trimesh:
+        return self.bin_mesh()
+
+    def holds(self, point) -> bool:
+        """Whether a point (an object's centre of mass) is in the bin: straight below it lies the
+        bin's floor or wall, more than RIM_CLEARANCE_M under the rim. Objects resting against a wall
+        count; ones lying on the rim or beside the bin do not."""
+        x, y, z = (float(c) for c in point)
+        hits, _, _ = self._shared_mesh.ray.intersects_location([[x, y, max(z, self.rim_z()) + 1e-4]], [[0.0, 0.0, -1.0]])
+        below = hits[hits[:, 2] <= z + 1e-9] if len(hits) else hits
+        return bool(len(below)) and float(below[:, 2].max()) < self.rim_z() - RIM_CLEARANCE_M
+
     def rim_z(self) -> float:
         return float(self.bin_vertices[:, 2].max())
 
@@ -41,10 +55,16 @@ class SceneTemplate:
         lo, hi = self._footprint()
         return float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2)
 
-    def half_extents(self) -> tuple[float, float]:
-        """Half extents (x, y) of the opening: the spawn volume, else 80% of the bin's footprint."""
+    def spawn_half_extents(self) -> tuple[float, float]:
+        """Half extents (x, y) of where objects spawn: the spawn volume, else 80% of the bin's footprint."""
         lo, hi = self._footprint()
         return float((hi[0] - lo[0]) / 2), float((hi[1] - lo[1]) / 2)
+
+    def footprint_half_extents(self) -> tuple[float, float]:
+        """Half extents (x, y) of the whole bin seen from above, around centre_xy."""
+        lo, hi = self.bin_vertices.min(axis=0), self.bin_vertices.max(axis=0)
+        cx, cy = self.centre_xy()
+        return float(max(hi[0] - cx, cx - lo[0])), float(max(hi[1] - cy, cy - lo[1]))
 
     def _footprint(self):
         if self.spawn_box is not None:

@@ -417,7 +417,8 @@ def test_difficulty_mix_is_steered_and_reported(tmp_path):
     assert report["scenes_steered"] == {"1": 1, "2": 1, "3": 1, "4": 1, "5": 1}
     assert report["target_share"]["3"] == pytest.approx(0.2)
     levels = [im["difficulty"] for im in coco["images"]]
-    assert report["achieved_views"] == {str(k): levels.count(k) for k in range(1, 6)}
+    assert report["achieved_views"] == {str(k): levels.count(k) for k in range(0, 6)}
+    assert sum(report["achieved_share"].values()) == pytest.approx(1.0, abs=1e-3)
     for image in coco["images"]:
         scene = read_json(tmp_path / "ds" / "scenes" / f"{image['scene_id']:06d}" / "scene.json")
         categories = [a["category_id"] for a in coco["annotations"] if a["image_id"] == image["id"]]

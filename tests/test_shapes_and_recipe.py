@@ -123,3 +123,22 @@ def test_difficulty_mix_schedules_levels_and_steers_counts_and_duplicates():
             assert len(set(classes)) < len(classes)
     with pytest.raises(Exception, match="difficulty levels 1 to 5"):
         validate({"objects": {"difficulty_mix": {6: 1.0}}}, "inline")
+
+
+def test_an_authored_bin_holds_what_lies_above_its_floor_and_walls_not_what_lies_on_its_rim_or_beside_it():
+    """SceneTemplate.holds against the tray's known dimensions: a centre of mass resting against a
+    wall inside is in the bin, though it is outside the 80% footprint that spawning uses."""
+    from generator.scene_template import SceneTemplate
+
+    length, width, height, wall, floor = 0.36, 0.3, 0.12, 0.006, 0.008
+    tray = shapes.bin_mesh(length, width, height, wall, floor, 0.0, 0.02)
+    tray.apply_translation((0.4, -0.1, 0.0))
+    template = SceneTemplate(None, np.asarray(tray.vertices), np.asarray(tray.faces), None, [], False)
+    inner_x = length / 2 - wall
+    assert template.spawn_half_extents()[0] < inner_x - 0.01  # spawning keeps off the walls
+    assert template.holds((0.4, -0.1, floor + 0.03))
+    assert template.holds((0.4 + inner_x - 0.004, -0.1, floor + 0.02))  # against the +x wall, inside
+    assert template.holds((0.4, -0.1 - (width / 2 - wall) + 0.004, height + 0.05))  # piled above the rim, over the floor
+    assert not template.holds((0.4 + length / 2 - wall / 2, -0.1, height + 0.01))  # lying on the rim
+    assert not template.holds((0.4 + length / 2 + 0.05, -0.1, 0.02))  # beside the bin, on the table
+    assert template.footprint_half_extents() == pytest.approx((length / 2, width / 2))
