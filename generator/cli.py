@@ -66,10 +66,10 @@ def _parser() -> argparse.ArgumentParser:
     ev_pose.add_argument("--pred", required=True, type=Path, help="JSON list of {annotation_id, R, t}")
     ev_pose.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
-    export = sub.add_parser("export", help="write a dataset in another format (BOP)")
+    export = sub.add_parser("export", help="write a dataset in another format (BOP, MetaGraspNet)")
     export.add_argument("dataset", type=Path)
     export.add_argument("out", type=Path, help="new output directory")
-    export.add_argument("--format", choices=("bop",), default="bop")
+    export.add_argument("--format", choices=("bop", "metagraspnet"), default="bop")
 
     fit = sub.add_parser("fit", help="fit superquadric parts to one mesh (or mesh class) and print them")
     fit.add_argument("mesh", help="a mesh file (OBJ, PLY, STL, glTF/GLB) or a mesh class name such as 025_mug")
@@ -144,10 +144,16 @@ def _evaluate_poses(args) -> int:
 
 
 def _export(args) -> int:
-    from generator.writers.bop import export_bop
-
     if not (args.dataset / "annotations.json").is_file():
         raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
+    if args.format == "metagraspnet":
+        from generator.writers.metagraspnet import export_metagraspnet
+
+        counts = export_metagraspnet(args.dataset, args.out)
+        print(f"wrote MetaGraspNet: {counts['scenes']} scenes, {counts['images']} images to {args.out}")
+        return 0
+    from generator.writers.bop import export_bop
+
     counts = export_bop(args.dataset, args.out)
     print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
     return 0

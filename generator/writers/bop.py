@@ -1,18 +1,32 @@
 """BOP export of a finished dataset (https://bop.felk.cvut.cz format, 'train_pbr'-like split).
 
+Conventions are BOP's (docs/bop_datasets_format.md of the BOP toolkit):
+
+- Models are ASCII PLY in millimetres with vertex normals and vertex colours; the model origin is
+  the centre of the model's 3D bounding box, so every pose is shifted from binsynth's object frame
+  (origin at the centre of mass) by that centre. ``models_info.json`` keeps where the centre of mass
+  lies in the model frame (``binsynth_centre_of_mass``).
+- ``diameter`` is the largest distance between two model vertices; ``bbox_obj``/``bbox_visib`` are
+  ``[x, y, max - min, max - min]`` on pixel indices, ``[-1, -1, -1, -1]`` without a visible pixel.
+- ``train_pbr`` colour images are JPG; each scene has ``scene_gt_coco.json``; the dataset has
+  ``dataset_info.json`` stating frames, units and the object ids.
+
 A class whose every instance has the same shape (a mesh class at fixed scale, such as the YCB
 set) is one BOP model with ``obj_id = category_id``. Procedural (or rescaled) instances each have
 their own dimensions, so each is its own model: ``obj_id = 1_000_000 + scene_id * 1000 + instance_id``.
-``models_info.json`` also names the binsynth category of every model.
 Units follow BOP: millimetres for translations and models, depth PNGs in units of ``depth_scale`` mm.
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
+import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
+from scipy.spatial import ConvexHull
+from scipy.spatial.distance import pdist
 
 from generator import object_geometry
 from generator.labels.raster import rasterize_depth
@@ -20,11 +34,13 @@ from generator.datasets import record_files
 from generator.library import resolve
 from generator.template_schema import ObjectTemplate
 from generator.writers import atomic, layout
-from generator.writers.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
+from generator.writers.images import encode_png, read_depth_exr, read_rgb_png
 
 DEPTH_SCALE_MM = 0.1  # uint16 depth in 0.1 mm: up to 6.5 m
 SPLIT = "train_pbr"
-
+JPG_QUALITY = 95  # the BOP toolkit's default for JPG images
+COCO_IGNORE_VISIB_FRACT = 0.1  # the toolkit's calc_gt_coco marks ground truth under this as 'ignore'
+EMPTY_BBOX = [-1, -1, -1, -1]
 
 PER_INSTANCE_BASE = 1_000_000
 
@@ -39,31 +55,117 @@ def _png(path: Path, image: np.ndarray) -> None:
     atomic.write_bytes(path, encode_png(image))
 
 
-def _ply_mm(mesh) -> bytes:
-    scaled = mesh.copy()
-    scaled.apply_scale(1000.0)
-    return scaled.export(file_type="ply", encoding="binary")
+def _jpg(path: Path, rgb: np.ndarray) -> None:
+    ok, data = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPG_QUALITY])
+    if not ok:
+        raise RuntimeError("JPG encoding failed")
+    atomic.write_bytes(path, data.tobytes())
 
 
-def _symmetries(template) -> dict:
-    """BOP symmetry fields: 4x4 row-major transforms (mm) and continuous axes, about the origin."""
+def _linear_to_srgb8(color) -> np.ndarray:
+    c = np.clip(np.asarray(color, float)[:3], 0, 1)
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    return np.round(srgb * 255).astype(np.uint8)
+
+
+def _vertex_colors(mesh, base_color_linear) -> np.ndarray:
+    """Per-vertex sRGB 8-bit colours: the mesh file's own corner colours averaged per vertex when it
+    has them, else the material's base colour."""
+    from generator.meshes import appearance
+
+    found = appearance(mesh)
+    if found is not None and found.corner_colors is not None:
+        sums = np.zeros((len(mesh.vertices), 3))
+        counts = np.zeros(len(mesh.vertices))
+        np.add.at(sums, mesh.faces.reshape(-1), found.corner_colors[..., :3].reshape(-1, 3))
+        np.add.at(counts, mesh.faces.reshape(-1), 1)
+        return np.round(np.clip(sums / np.maximum(counts, 1)[:, None], 0, 1) * 255).astype(np.uint8)
+    return np.tile(_linear_to_srgb8(base_color_linear), (len(mesh.vertices), 1))
+
+
+def bbox_centre(mesh) -> np.ndarray:
+    """The BOP model origin in binsynth's object frame (metres)."""
+    lo, hi = mesh.bounds
+    return (lo + hi) / 2.0
+
+
+def _model(mesh, base_color_linear) -> tuple[bytes, np.ndarray]:
+    """ASCII PLY bytes of the model (mm, origin at the bounding-box centre) and its vertices as written."""
+    vertices = np.round((mesh.vertices - bbox_centre(mesh)) * 1000.0, 6)
+    normals = np.round(mesh.vertex_normals, 6)  # trimesh weights face normals by their corner angles, as MeshLab
+    colors = _vertex_colors(mesh, base_color_linear)
+    header = "\n".join([
+        "ply", "format ascii 1.0",
+        "comment binsynth model: millimetres, origin at the centre of the 3D bounding box",
+        f"element vertex {len(vertices)}",
+        *(f"property float {name}" for name in ("x", "y", "z", "nx", "ny", "nz")),
+        *(f"property uchar {name}" for name in ("red", "green", "blue")),
+        f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header", ""])
+    body = io.StringIO()
+    np.savetxt(body, np.hstack([vertices, normals, colors]), fmt=["%.6f"] * 6 + ["%d"] * 3)
+    np.savetxt(body, np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]), fmt="%d")
+    return (header + body.getvalue()).encode("ascii"), vertices
+
+
+def diameter(points: np.ndarray) -> float:
+    """Largest distance between two points: it is reached between vertices of their convex hull."""
+    hull = points[ConvexHull(points).vertices]
+    return float(pdist(hull).max())
+
+
+def _symmetries(template, centre_mm: np.ndarray) -> dict:
+    """BOP symmetry fields about the model origin: binsynth's symmetries turn about axes through
+    the centre of mass, which lies at ``-centre_mm`` in the model frame."""
     result = {"symmetries_discrete": [], "symmetries_continuous": []}
     for sym in object_geometry.symmetries(template).values():
         axis = (np.asarray(sym.axis, float) / np.linalg.norm(sym.axis)).tolist()
         if sym.angle_deg is None:
-            result["symmetries_continuous"].append({"axis": axis, "offset": [0, 0, 0]})
+            result["symmetries_continuous"].append({"axis": axis, "offset": np.round(-centre_mm, 6).tolist()})
         else:
             T = np.eye(4)
             T[:3, :3] = object_geometry.rotation_about(axis, sym.angle_deg)
-            result["symmetries_discrete"].append(np.round(T, 12).reshape(-1).tolist())
+            T[:3, 3] = T[:3, :3] @ centre_mm - centre_mm
+            result["symmetries_discrete"].append(np.round(T, 9).reshape(-1).tolist())
     return {key: value for key, value in result.items() if value}
 
 
 def _bbox(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
+    """BOP's box: top-left corner and max - min of the pixel indices (one less than the pixel count)."""
     ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [-1, -1, 0, 0]
-    return [int(xs.min()) - dx, int(ys.min()) - dy, int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+    return [int(xs.min()) - dx, int(ys.min()) - dy, int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+
+
+def _coco_bbox(mask: np.ndarray) -> list[int]:
+    """COCO's box (the toolkit's scene_gt_coco): width and height count pixels."""
+    ys, xs = np.nonzero(mask)
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+
+
+def _uncompressed_rle(mask: np.ndarray) -> dict:
+    """COCO RLE with a list of run lengths (column-major, starting with a run of zeros), as the
+    toolkit writes scene_gt_coco.json."""
+    flat = mask.ravel(order="F").astype(np.int8)
+    changes = np.flatnonzero(np.diff(flat)) + 1
+    edges = np.concatenate([[0], changes, [flat.size]])
+    counts = np.diff(edges).tolist()
+    if flat.size and flat[0]:
+        counts = [0] + counts
+    return {"counts": counts, "size": [int(mask.shape[0]), int(mask.shape[1])]}
+
+
+DATASET_INFO = {
+    "name": "binsynth",
+    "split": SPLIT,
+    "format": "BOP scenewise",
+    "units": {"models": "mm", "translations": "mm", "depth": "depth PNG value x depth_scale = mm, 0 = no hit"},
+    "model_frame": "origin at the centre of the model's 3D bounding box; axes those of binsynth's object frame; "
+                   "the centre of mass (binsynth's object origin) lies at models_info binsynth_centre_of_mass",
+    "camera_frame": "OpenCV: x right, y down, z forward",
+    "world_frame": "binsynth world: Z up (cam_R_w2c, cam_t_w2c in mm)",
+    "rgb": "JPG, 8-bit sRGB",
+    "obj_ids": "a mesh class at fixed scale: obj_id = category_id; procedural or rescaled instances: "
+               "obj_id = 1000000 + scene_id * 1000 + instance_id",
+}
 
 
 def export_bop(root: Path, out: Path) -> dict:
@@ -87,29 +189,38 @@ def _write_bop(root: Path, out: Path) -> dict:
         record = layout.read_scene_record(root, scene_id)
         recipe_objects = {o["instance_id"]: o for o in record["recipe"]["objects"]}
         poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
-        meshes, obj_ids = {}, {}
+        meshes, obj_ids, shifts = {}, {}, {}
         for instance_id in poses:
             obj = recipe_objects[instance_id]
             template = library.template(obj["template"])
             mesh = library.mesh(obj["template"], obj["dimensions"])
             meshes[instance_id] = mesh
+            shifts[instance_id] = np.eye(4)
+            shifts[instance_id][:3, 3] = bbox_centre(mesh)  # model frame -> binsynth object frame
             obj_id = obj_ids[instance_id] = bop_object_id(template, obj["category_id"], scene_id, instance_id)
             if str(obj_id) in models_info:
                 continue
-            atomic.write_bytes(out / "models" / f"obj_{obj_id:06d}.ply", _ply_mm(mesh))
-            lo, hi = mesh.bounds * 1000.0
+            # a class model serves every instance: its colour is the class's first palette colour
+            color = obj["material"]["base_color"] if obj_id >= PER_INSTANCE_BASE else template.material.palette[0]
+            ply, vertices = _model(mesh, color)
+            atomic.write_bytes(out / "models" / f"obj_{obj_id:06d}.ply", ply)
+            lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+            centre_mm = bbox_centre(mesh) * 1000.0
             models_info[str(obj_id)] = {
-                "diameter": float(np.linalg.norm(hi - lo)),  # bounding-box diagonal, mm
+                "diameter": diameter(vertices),
                 "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
                 "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2]),
                 "binsynth_category": categories[obj["category_id"]]["name"],
-                **_symmetries(template),
+                "binsynth_centre_of_mass": np.round(-centre_mm, 6).tolist(),
+                **_symmetries(template, centre_mm),
             }
 
         scene_dir = out / SPLIT / f"{scene_id:06d}"
         for sub in ("rgb", "depth", "mask", "mask_visib"):
             (scene_dir / sub).mkdir(parents=True, exist_ok=True)
         scene_camera, scene_gt, scene_gt_info = {}, {}, {}
+        scene_coco = {"info": {"description": f"binsynth_{SPLIT}", "version": "0.1.0"}, "licenses": [],
+                      "categories": [], "images": [], "annotations": []}
         for image in [im for im in coco["images"] if im["scene_id"] == scene_id]:
             view = str(image["view_id"])
             K = np.array(image["camera"]["K"])
@@ -121,7 +232,8 @@ def _write_bop(root: Path, out: Path) -> dict:
                                   "cam_t_w2c": (T[:3, 3] * 1000.0).tolist(), "depth_scale": DEPTH_SCALE_MM}
             stem = f"{image['view_id']:06d}"
             rgb_file, depth_file, _ = record_files(root, image)
-            write_rgb_png(scene_dir / "rgb" / f"{stem}.png", read_rgb_png(rgb_file))
+            _jpg(scene_dir / "rgb" / f"{stem}.jpg", read_rgb_png(rgb_file))
+            scene_coco["images"].append({"id": image["view_id"], "file_name": f"rgb/{stem}.jpg", "width": w, "height": h})
             depth = read_depth_exr(depth_file)
             _png(scene_dir / "depth" / f"{stem}.png",
                  np.clip(np.round(depth * 1000.0 / DEPTH_SCALE_MM), 0, 65535).astype(np.uint16))
@@ -131,28 +243,43 @@ def _write_bop(root: Path, out: Path) -> dict:
             K_big[1, 2] += h
             gts, infos = [], []
             for gt_id, ann in enumerate(sorted(by_image.get(image["id"], []), key=lambda a: a["id"])):
-                pose = T @ poses[ann["instance_id"]]
+                cam_from_object = T @ poses[ann["instance_id"]]
+                pose = cam_from_object @ shifts[ann["instance_id"]]  # the model frame's pose
                 mesh = meshes[ann["instance_id"]]
-                cam = mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+                cam = mesh.vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
                 canvas = np.isfinite(rasterize_depth(cam, mesh.faces, K_big, 3 * w, 3 * h))
                 visible = mask_utils.decode(ann["segmentation"]).astype(bool)
                 amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
                 canvas[h:2 * h, w:2 * w] |= amodal  # the amodal mask also holds V's rare off-centre pixels
-                gts.append({"obj_id": obj_ids[ann["instance_id"]],
+                obj_id = obj_ids[ann["instance_id"]]
+                gts.append({"obj_id": obj_id,
                             "cam_R_m2c": pose[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (pose[:3, 3] * 1000).tolist()})
                 count_all = int(canvas.sum())
-                infos.append({
-                    "bbox_obj": _bbox(canvas, w, h), "bbox_visib": _bbox(visible),
+                seen = bool(visible.any())  # the toolkit gives both boxes only to objects with a visible pixel
+                info = {
+                    "bbox_obj": _bbox(canvas, w, h) if seen else EMPTY_BBOX,
+                    "bbox_visib": _bbox(visible) if seen else EMPTY_BBOX,
                     "px_count_all": count_all, "px_count_valid": int((amodal & (depth > 0)).sum()),
                     "px_count_visib": int(visible.sum()),
                     "visib_fract": float(visible.sum() / count_all) if count_all else 0.0,
-                })
+                }
+                infos.append(info)
                 _png(scene_dir / "mask" / f"{stem}_{gt_id:06d}.png", amodal.astype(np.uint8) * 255)
                 _png(scene_dir / "mask_visib" / f"{stem}_{gt_id:06d}.png", visible.astype(np.uint8) * 255)
+                if seen and amodal.any():
+                    scene_coco["annotations"].append({
+                        "id": len(scene_coco["annotations"]) + 1, "image_id": image["view_id"], "category_id": obj_id,
+                        "iscrowd": 0, "area": int(visible.sum()), "bbox": _coco_bbox(amodal),
+                        "segmentation": _uncompressed_rle(visible), "width": w, "height": h,
+                        "ignore": info["visib_fract"] < COCO_IGNORE_VISIB_FRACT})
             scene_gt[view], scene_gt_info[view] = gts, infos
+        scene_coco["categories"] = [{"id": i, "name": str(i), "supercategory": "binsynth"}
+                                    for i in sorted(set(obj_ids.values()))]
         atomic.write_json(scene_dir / "scene_camera.json", scene_camera)
         atomic.write_json(scene_dir / "scene_gt.json", scene_gt)
         atomic.write_json(scene_dir / "scene_gt_info.json", scene_gt_info)
+        atomic.write_json(scene_dir / "scene_gt_coco.json", scene_coco)
     atomic.write_json(out / "models" / "models_info.json", models_info)
     atomic.write_json(out / "camera.json", camera)  # BOP keeps one camera; per-image K is in scene_camera
+    atomic.write_json(out / "dataset_info.json", DATASET_INFO)
     return {"scenes": len(scenes), "images": len(coco["images"]), "models": len(models_info)}

@@ -1,0 +1,201 @@
+"""MetaGraspNet export of a finished dataset: the per-view files their readers open
+(``Scripts/visualize_2d.py``, ``Scripts/colored_pcl.py``, the layout-weighted evaluator).
+
+Per scene ``scene<S>/`` (S = binsynth scene id) and view V (= binsynth view id, from 0 as in
+their synthetic set):
+
+- ``<V>_rgb.png``: 8-bit sRGB;
+- ``<V>.npz``: ``depth`` float32 centimetres, planar z, NaN = no hit; ``instances_objects`` object
+  id per pixel (uint16, 0 = none); ``instances_semantic`` category id per pixel (uint16, 0 =
+  none); ``occlusion`` float32 per pixel, the occlusion rate p of the object seen there (0 on
+  background); ``occlusion_objects`` uint8 (N, H, W), the amodal mask of object id k + 1 in
+  slice k, N the largest object id of the scene;
+- ``<V>_order.json``: dict keyed by object id: ``id``, ``occlusion``, ``layer``, ``parents``,
+  ``children`` (``id``, ``edge_size`` float pixels, ``depth_diff`` cm) and ``total_covered_edge``
+  (sum of the children's edge sizes); a top object has the parent ``{"id": 0, ...}``;
+- ``<V>_order.csv``: N x N, -1 at [child - 1, parent - 1], else 0 (numpy's default text format);
+- ``<V>_camera_params.json``: ``fx fy cx cy width height``;
+- ``<V>_scene.hdf5``: ``camera/poses_relative_to_world`` (4x4, cm), ``objects/object_id``,
+  ``objects/categories``, ``objects/poses_relative_to_camera`` (N x 4 x 4, cm, origin at the
+  centre of mass), ``keypts/com`` and ``keypts/byhand`` (``keypts_relative_to_camera`` rows
+  ``[index, x, y, z]`` cm in the OpenCV camera frame, ``object_id``; byhand also
+  ``occluded_keypts_relative_to_camera`` and ``occluded_object_id``). Grasps are not labelled yet.
+
+Object ids are binsynth's instance ids (1-based, stable within a scene). ``annotations.json`` is
+binsynth's COCO file with ``file_name`` pointing at ``scene<S>/<V>_rgb.png``; its annotations
+carry ``layer`` and ``occlusion``, which MetaGraspNet's evaluator reads.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from pathlib import Path
+
+import h5py
+import numpy as np
+from pycocotools import mask as mask_utils
+
+from generator.datasets import record_files
+from generator.labels.raster import rasterize_depth
+from generator.library import resolve
+from generator.writers import atomic, layout
+from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png, write_rgb_png
+from generator.writers.layout import DatasetError
+
+CM_PER_M = 100.0
+ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed member times: the same dataset gives the same bytes
+
+
+def scene_dir_name(scene_id: int) -> str:
+    return f"scene{scene_id}"
+
+
+def _npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """np.load-able compressed archive, written with fixed member times (np.savez stamps the clock)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, array in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=ZIP_TIME)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            archive.writestr(info, member.getvalue())
+    atomic.write_bytes(path, buffer.getvalue())
+
+
+def _hdf5(path: Path, datasets: dict[str, np.ndarray]) -> None:
+    """One file of datasets named by their group path; no modification times, so bytes repeat."""
+    def write(temp: str) -> None:
+        with h5py.File(temp, "w", track_order=True) as f:
+            for name, data in datasets.items():
+                f.create_dataset(name, data=data, track_times=False)
+
+    atomic.write_via_temp(path, write)
+
+
+def _link(other: int, edge: dict) -> dict:
+    return {"id": other, "edge_size": float(edge["edge_size"]),
+            "depth_diff": round(edge["depth_diff"] * CM_PER_M, 6)}
+
+
+def order_record(objects: list[dict]) -> dict:
+    """MetaGraspNet's order dict from a binsynth order record's objects."""
+    result = {}
+    for obj in objects:
+        parents = [_link(p["id"], p) for p in obj["parents"]] or [{"id": 0, "edge_size": 0.0, "depth_diff": 0.0}]
+        children = [_link(c["id"], c) for c in obj["children"]]
+        result[str(obj["id"])] = {
+            "id": obj["id"], "occlusion": obj["occlusion"], "layer": obj["layer"], "parents": parents,
+            "children": children, "total_covered_edge": sum(c["edge_size"] for c in children)}
+    return result
+
+
+def relation_csv(objects: list[dict], size: int) -> str:
+    matrix = np.zeros((size, size))
+    for obj in objects:
+        for parent in obj["parents"]:
+            matrix[obj["id"] - 1, parent["id"] - 1] = -1
+    buffer = io.StringIO()
+    np.savetxt(buffer, matrix, delimiter=",")
+    return buffer.getvalue()
+
+
+def _cm_pose(T: np.ndarray) -> np.ndarray:
+    scaled = np.array(T, float)
+    scaled[:3, 3] *= CM_PER_M
+    return scaled
+
+
+def export_metagraspnet(root: Path, out: Path) -> dict:
+    """Write the MetaGraspNet layout of the dataset at ``root`` into the new directory ``out`` (it
+    appears only when complete); returns counts."""
+    with layout.new_output_dir(out) as staging:
+        return _write(root, staging)
+
+
+def _write(root: Path, out: Path) -> dict:
+    library = resolve(layout.load_dataset_config(root), str(root / layout.CONFIG))
+    coco = layout.read_json(root / layout.ANNOTATIONS)
+    by_image: dict[int, list] = {}
+    for ann in coco["annotations"]:
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    scenes = sorted({im["scene_id"] for im in coco["images"]})
+    for scene_id in scenes:
+        record = layout.read_scene_record(root, scene_id)
+        recipe = {o["instance_id"]: o for o in record["recipe"]["objects"]}
+        poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
+        ids = sorted(poses)
+        size = max(ids, default=0)
+        meshes = {i: library.mesh(recipe[i]["template"], recipe[i]["dimensions"]) for i in ids}
+        keypoints = {i: library.keypoints(recipe[i]["template"], recipe[i]["dimensions"])[1] for i in ids}
+        scene_dir = out / scene_dir_name(scene_id)
+        scene_dir.mkdir()
+        for image in [im for im in coco["images"] if im["scene_id"] == scene_id]:
+            view = image["view_id"]
+            K = np.array(image["camera"]["K"])
+            T = np.array(image["camera"]["T_cam_from_world"])
+            w, h = image["width"], image["height"]
+            rgb_file, depth_file, instance_file = record_files(root, image)
+            write_rgb_png(scene_dir / f"{view}_rgb.png", read_rgb_png(rgb_file))
+            depth = read_depth_exr(depth_file)
+            instances = read_instance_png(instance_file).astype(np.uint16)
+            if instances.shape != (h, w) or depth.shape != (h, w):
+                raise DatasetError(f"{instance_file}: image size differs from its record ({w}x{h})")
+            order = layout.read_json(layout.dataset_file(root, layout.view_files(scene_id, view)["order"]))["objects"]
+            anns = {a["instance_id"]: a for a in by_image.get(image["id"], [])}
+
+            category = np.zeros(size + 1, np.uint16)
+            rate = np.zeros(size + 1, np.float32)
+            for i in ids:
+                category[i] = recipe[i]["category_id"]
+            for obj in order:
+                rate[obj["id"]] = obj["occlusion"]
+            amodal = np.zeros((size, h, w), np.uint8)
+            for i in ids:
+                if i in anns:
+                    amodal[i - 1] = mask_utils.decode(anns[i]["amodal_segmentation"])
+                else:  # not annotated here: the object alone, rasterised, plus what the render gave it
+                    cam_from_object = T @ poses[i]
+                    cam = meshes[i].vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
+                    amodal[i - 1] = np.isfinite(rasterize_depth(cam, meshes[i].faces, K, w, h)) | (instances == i)
+            _npz(scene_dir / f"{view}.npz", {
+                "depth": np.where(depth > 0, depth * CM_PER_M, np.nan).astype(np.float32),
+                "instances_objects": instances,
+                "instances_semantic": category[instances],
+                "occlusion": rate[instances],
+                "occlusion_objects": amodal,
+            })
+            atomic.write_json(scene_dir / f"{view}_order.json", order_record(order))
+            atomic.write_text(scene_dir / f"{view}_order.csv", relation_csv(order, size))
+            atomic.write_json(scene_dir / f"{view}_camera_params.json", {
+                "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+                "width": w, "height": h})
+
+            cam_poses = {i: _cm_pose(T @ poses[i]) for i in ids}
+            com = np.array([[0.0, *cam_poses[i][:3, 3]] for i in ids]).reshape(-1, 4)
+            seen, hidden = [], []  # (object id, [index, x, y, z]) for keypoints shown / not shown
+            for i in sorted(anns):
+                points = keypoints[i] @ cam_poses[i][:3, :3].T * CM_PER_M + cam_poses[i][:3, 3]
+                flags = anns[i]["keypoints"][2::3]
+                for k, (point, flag) in enumerate(zip(points, flags)):
+                    (seen if flag == 2 else hidden).append((i, [float(k), *point]))
+            _hdf5(scene_dir / f"{view}_scene.hdf5", {
+                "camera/poses_relative_to_world": _cm_pose(np.linalg.inv(T)),
+                "objects/object_id": np.array(ids, np.int64),
+                "objects/categories": category[ids].astype(np.int64),
+                "objects/poses_relative_to_camera": np.array([cam_poses[i] for i in ids]).reshape(-1, 4, 4),
+                "keypts/com/keypts_relative_to_camera": com,
+                "keypts/com/object_id": np.array(ids, np.int64),
+                "keypts/byhand/keypts_relative_to_camera": np.array([p for _, p in seen]).reshape(-1, 4),
+                "keypts/byhand/object_id": np.array([i for i, _ in seen], np.int64),
+                "keypts/byhand/occluded_keypts_relative_to_camera": np.array([p for _, p in hidden]).reshape(-1, 4),
+                "keypts/byhand/occluded_object_id": np.array([i for i, _ in hidden], np.int64),
+            })
+    images = []
+    for image in coco["images"]:
+        moved = {k: v for k, v in image.items() if k not in ("depth_file", "instance_file")}
+        moved["file_name"] = f"{scene_dir_name(image['scene_id'])}/{image['view_id']}_rgb.png"
+        images.append(moved)
+    atomic.write_json(out / "annotations.json", {**coco, "images": images})
+    return {"scenes": len(scenes), "images": len(coco["images"])}

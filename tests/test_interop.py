@@ -1,0 +1,313 @@
+"""The BOP and MetaGraspNet exports against their published formats, field by field, and back to
+binsynth's own labels. The references are the formats' documents (BOP toolkit's
+docs/bop_datasets_format.md and the conventions of its calc_gt_info / calc_model_info /
+calc_gt_coco scripts; MetaGraspNet's README and sample scenes), checked here by independent
+computations: brute-force distances, masks read back from the image files, projections with K."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+from pycocotools import mask as mask_utils
+from scipy.spatial.distance import cdist
+
+from tests.conftest import REPO, read_json
+from generator.labels.raster import rasterize_depth
+from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+
+
+def _export(dataset, out, fmt):
+    result = subprocess.run([sys.executable, "-m", "generator", "export", str(dataset), str(out), "--format", fmt],
+                            cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+@pytest.fixture(scope="module", params=["dataset", "ycb_dataset"])
+def exported(request, tmp_path_factory):
+    """(dataset, BOP export, MetaGraspNet export) of each fixture dataset."""
+    dataset = request.getfixturevalue(request.param)
+    out = tmp_path_factory.mktemp(f"interop_{request.param}")
+    return dataset, _export(dataset, out / "bop", "bop"), _export(dataset, out / "mgn", "metagraspnet")
+
+
+def _by_image(gt):
+    by_image = {}
+    for ann in gt["annotations"]:
+        by_image.setdefault(ann["image_id"], []).append(ann)
+    return {k: sorted(v, key=lambda a: a["id"]) for k, v in by_image.items()}
+
+
+def _read_ascii_ply(path):
+    """A minimal reader of the PLY layout BOP documents: header, then one line per vertex and face."""
+    lines = path.read_text(encoding="ascii").splitlines()
+    end = lines.index("end_header")
+    header = lines[:end]
+    assert header[0] == "ply" and header[1] == "format ascii 1.0"
+    n_vertices = int(next(l for l in header if l.startswith("element vertex")).split()[-1])
+    n_faces = int(next(l for l in header if l.startswith("element face")).split()[-1])
+    props = [l.split()[-1] for l in header if l.startswith("property") and "list" not in l]
+    rows = np.array([l.split() for l in lines[end + 1:end + 1 + n_vertices]], float)
+    faces = np.array([l.split() for l in lines[end + 1 + n_vertices:end + 1 + n_vertices + n_faces]], int)
+    assert len(faces) == n_faces and np.all(faces[:, 0] == 3)  # triangles only, as the toolkit reads
+    return {name: rows[:, k] for k, name in enumerate(props)}, faces[:, 1:]
+
+
+def _max_distance(points):
+    """Brute force over every pair of vertices, in blocks."""
+    return max(cdist(points[i:i + 1000], points).max() for i in range(0, len(points), 1000))
+
+
+def _bop_box(mask):
+    ys, xs = np.nonzero(mask)
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+
+
+def _read_mask(path):
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
+
+
+def test_bop_models_diameter_origin_normals_colours(exported):
+    dataset, bop, _ = exported
+    models = read_json(bop / "models" / "models_info.json")
+    info = read_json(bop / "dataset_info.json")
+    assert "centre of the model's 3D bounding box" in info["model_frame"]
+    recipes = {}
+    for scene in sorted((dataset / "scenes").glob("[0-9]" * 6)):
+        record = read_json(scene / "scene.json")
+        for obj in record["recipe"]["objects"]:
+            recipes[1_000_000 + record["scene_id"] * 1000 + obj["instance_id"]] = obj
+    assert models
+    for obj_id, model in models.items():
+        props, faces = _read_ascii_ply(bop / "models" / f"obj_{int(obj_id):06d}.ply")
+        xyz = np.stack([props["x"], props["y"], props["z"]], axis=1)
+        assert model["diameter"] == pytest.approx(_max_distance(xyz), abs=1e-6)
+        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+        assert [model["min_x"], model["min_y"], model["min_z"]] == pytest.approx(lo, abs=1e-6)
+        assert [model["size_x"], model["size_y"], model["size_z"]] == pytest.approx(hi - lo, abs=1e-6)
+        assert np.abs((lo + hi) / 2).max() < 1e-5  # origin at the bounding-box centre
+        assert 5 < model["diameter"] < 600  # millimetres
+        normals = np.stack([props["nx"], props["ny"], props["nz"]], axis=1)
+        assert np.allclose(np.linalg.norm(normals, axis=1), 1, atol=1e-5)
+        # a vertex normal points the way of the faces around it (outward)
+        face_normals = np.cross(xyz[faces[:, 1]] - xyz[faces[:, 0]], xyz[faces[:, 2]] - xyz[faces[:, 0]])
+        agree = np.einsum("fij,fj->fi", normals[faces], face_normals) > 0
+        assert agree.mean() > 0.95
+        colors = np.stack([props["red"], props["green"], props["blue"]], axis=1)
+        assert colors.min() >= 0 and colors.max() <= 255
+        if int(obj_id) in recipes:  # a per-instance model has the instance's colour, sRGB-encoded
+            linear = np.array(recipes[int(obj_id)]["material"]["base_color"])
+            srgb = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+            assert np.all(np.abs(colors - srgb * 255) <= 0.5 + 1e-9)
+
+
+def test_bop_poses_and_masks_round_trip(exported):
+    dataset, bop, _ = exported
+    gt = read_json(dataset / "annotations.json")
+    models = read_json(bop / "models" / "models_info.json")
+    by_image = _by_image(gt)
+    plys = {}
+    for image in gt["images"]:
+        scene_dir = bop / "train_pbr" / f"{image['scene_id']:06d}"
+        view = str(image["view_id"])
+        K = np.array(read_json(scene_dir / "scene_camera.json")[view]["cam_K"]).reshape(3, 3)
+        gts = read_json(scene_dir / "scene_gt.json")[view]
+        infos = read_json(scene_dir / "scene_gt_info.json")[view]
+        anns = by_image.get(image["id"], [])
+        assert len(gts) == len(infos) == len(anns)
+        w, h = image["width"], image["height"]
+        for gt_id, (entry, info, ann) in enumerate(zip(gts, infos, anns)):
+            R = np.array(entry["cam_R_m2c"]).reshape(3, 3)
+            t = np.array(entry["cam_t_m2c"])
+            assert np.allclose(R, ann["pose"]["R"])
+            # binsynth's pose is that of the centre of mass, which sits at binsynth_centre_of_mass
+            com = np.array(models[str(entry["obj_id"])]["binsynth_centre_of_mass"])
+            assert np.allclose(R @ com + t, np.array(ann["pose"]["t"]) * 1000, atol=1e-4)
+            stem = f"{image['view_id']:06d}_{gt_id:06d}.png"
+            visible = _read_mask(scene_dir / "mask_visib" / stem)
+            full = _read_mask(scene_dir / "mask" / stem)
+            assert np.array_equal(visible, mask_utils.decode(ann["segmentation"]).astype(bool))
+            assert np.array_equal(full, mask_utils.decode(ann["amodal_segmentation"]).astype(bool))
+            # the exported model under the exported pose covers the exported mask
+            if entry["obj_id"] not in plys:
+                props, faces = _read_ascii_ply(bop / "models" / f"obj_{entry['obj_id']:06d}.ply")
+                plys[entry["obj_id"]] = (np.stack([props["x"], props["y"], props["z"]], axis=1) / 1000, faces)
+            vertices, faces = plys[entry["obj_id"]]
+            drawn = np.isfinite(rasterize_depth(vertices @ R.T + t / 1000, faces, K, w, h))
+            assert (drawn & full).sum() / (drawn | full).sum() > 0.97
+            # toolkit conventions: max - min on pixel indices, both boxes empty without a visible pixel
+            assert info["bbox_visib"] == _bop_box(visible) and info["px_count_visib"] == visible.sum()
+            if not ann["truncated"]:
+                assert info["bbox_obj"] == _bop_box(full)
+            else:  # bbox_obj is taken on the enlarged canvas: it holds the in-image silhouette
+                x, y, bw, bh = info["bbox_obj"]
+                fx, fy, fw, fh = _bop_box(full)
+                assert x <= fx and y <= fy and x + bw >= fx + fw and y + bh >= fy + fh
+            assert info["visib_fract"] == pytest.approx(info["px_count_visib"] / info["px_count_all"])
+
+
+def test_bop_jpg_images_coco_file_and_depth(exported):
+    dataset, bop, _ = exported
+    gt = read_json(dataset / "annotations.json")
+    for scene_id in sorted({im["scene_id"] for im in gt["images"]}):
+        scene_dir = bop / "train_pbr" / f"{scene_id:06d}"
+        coco = read_json(scene_dir / "scene_gt_coco.json")
+        gts = read_json(scene_dir / "scene_gt.json")
+        infos = read_json(scene_dir / "scene_gt_info.json")
+        images = {im["id"]: im for im in coco["images"]}
+        assert {c["id"] for c in coco["categories"]} >= {e["obj_id"] for v in gts.values() for e in v}
+        for image in [im for im in gt["images"] if im["scene_id"] == scene_id]:
+            stem = f"{image['view_id']:06d}"
+            jpg = scene_dir / "rgb" / f"{stem}.jpg"
+            assert jpg.read_bytes()[:3] == b"\xff\xd8\xff"  # JPEG magic
+            assert not (scene_dir / "rgb" / f"{stem}.png").exists()
+            # JPEG drops fine detail (these 1-sample renders are noisy): compare what is left after a blur
+            decoded = cv2.blur(cv2.imread(str(jpg))[..., ::-1].astype(float), (5, 5))
+            source = cv2.blur(read_rgb_png(dataset / image["file_name"]).astype(float), (5, 5))
+            assert np.abs(decoded - source).mean() < 2.5
+            assert images[image["view_id"]]["file_name"] == f"rgb/{stem}.jpg"
+            assert (images[image["view_id"]]["width"], images[image["view_id"]]["height"]) == (image["width"], image["height"])
+            depth = cv2.imread(str(scene_dir / "depth" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+            scale = read_json(scene_dir / "scene_camera.json")[str(image["view_id"])]["depth_scale"]
+            assert depth.dtype == np.uint16
+            assert np.abs(depth * scale / 1000.0 - read_depth_exr(dataset / image["depth_file"])).max() < 1e-4
+            anns = [a for a in coco["annotations"] if a["image_id"] == image["view_id"]]
+            assert len(anns) == len(gts[str(image["view_id"])])
+            for gt_id, ann in enumerate(anns):
+                visible = _read_mask(scene_dir / "mask_visib" / f"{stem}_{gt_id:06d}.png")
+                full = _read_mask(scene_dir / "mask" / f"{stem}_{gt_id:06d}.png")
+                rle = mask_utils.frPyObjects(ann["segmentation"], *ann["segmentation"]["size"])
+                assert np.array_equal(mask_utils.decode(rle).astype(bool), visible)
+                ys, xs = np.nonzero(full)  # COCO box of the silhouette: pixel counts, not max - min
+                assert ann["bbox"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+                assert ann["category_id"] == gts[str(image["view_id"])][gt_id]["obj_id"]
+                assert ann["area"] == visible.sum() and ann["iscrowd"] == 0
+                assert ann["ignore"] == (infos[str(image["view_id"])][gt_id]["visib_fract"] < 0.1)
+
+
+def test_metagraspnet_files_keys_units_and_round_trip(exported):
+    dataset, _, mgn = exported
+    gt = read_json(dataset / "annotations.json")
+    by_image = _by_image(gt)
+    exported_gt = read_json(mgn / "annotations.json")
+    for image, moved in zip(gt["images"], exported_gt["images"]):
+        scene, view = mgn / f"scene{image['scene_id']}", image["view_id"]
+        assert moved["file_name"] == f"scene{image['scene_id']}/{view}_rgb.png"
+        assert np.array_equal(read_rgb_png(scene / f"{view}_rgb.png"), read_rgb_png(dataset / image["file_name"]))
+        record = read_json(dataset / "scenes" / f"{image['scene_id']:06d}" / "scene.json")
+        categories = {o["instance_id"]: o["category_id"] for o in record["objects"]}
+        n = max(categories)
+        order = read_json(dataset / "scenes" / f"{image['scene_id']:06d}" / f"order_{view:03d}.json")["objects"]
+        with np.load(scene / f"{view}.npz") as data:
+            assert set(data.files) == {"depth", "instances_objects", "instances_semantic", "occlusion", "occlusion_objects"}
+            depth, ids, semantic = data["depth"], data["instances_objects"], data["instances_semantic"]
+            occlusion, amodal = data["occlusion"], data["occlusion_objects"]
+        ours = read_depth_exr(dataset / image["depth_file"])
+        assert np.array_equal(np.isnan(depth), ours == 0)  # no hit is NaN
+        assert np.abs(depth[ours > 0] - ours[ours > 0] * 100).max() < 1e-4  # centimetres
+        instances = read_instance_png(dataset / image["instance_file"])
+        assert np.array_equal(ids, instances)
+        assert np.array_equal(semantic, np.vectorize(lambda i: categories.get(i, 0))(instances))
+        rates = {o["id"]: o["occlusion"] for o in order}
+        assert np.allclose(occlusion, np.vectorize(lambda i: rates.get(i, 0.0))(instances), atol=1e-6)
+        assert amodal.shape == (n, image["height"], image["width"])
+        anns = by_image.get(image["id"], [])
+        for ann in anns:  # back to our labels: visible and amodal masks
+            i = ann["instance_id"]
+            assert np.array_equal(ids == i, mask_utils.decode(ann["segmentation"]).astype(bool))
+            assert np.array_equal(amodal[i - 1].astype(bool), mask_utils.decode(ann["amodal_segmentation"]).astype(bool))
+        for i in categories:  # every object's amodal mask holds its visible pixels
+            assert not np.any((ids == i) & ~amodal[i - 1].astype(bool))
+
+        their_order = read_json(scene / f"{view}_order.json")
+        assert set(their_order) == {str(o["id"]) for o in order}
+        for obj in order:
+            entry = their_order[str(obj["id"])]
+            assert set(entry) == {"id", "occlusion", "layer", "parents", "children", "total_covered_edge"}
+            assert (entry["id"], entry["occlusion"], entry["layer"]) == (obj["id"], obj["occlusion"], obj["layer"])
+            if not obj["parents"]:
+                assert entry["parents"] == [{"id": 0, "edge_size": 0.0, "depth_diff": 0.0}]
+            else:
+                assert [(p["id"], p["edge_size"]) for p in entry["parents"]] == [(p["id"], float(p["edge_size"])) for p in obj["parents"]]
+                assert [p["depth_diff"] for p in entry["parents"]] == pytest.approx([p["depth_diff"] * 100 for p in obj["parents"]])
+            assert all(isinstance(link["edge_size"], float) for link in entry["parents"] + entry["children"])
+            assert [c["depth_diff"] for c in entry["children"]] == pytest.approx([c["depth_diff"] * 100 for c in obj["children"]])
+            assert entry["total_covered_edge"] == sum(c["edge_size"] for c in obj["children"])
+        by_id = {a["instance_id"]: a for a in anns}
+        for i, ann in by_id.items():  # layers and occlusion back to the annotations
+            assert their_order[str(i)]["layer"] == ann["layer"] and their_order[str(i)]["occlusion"] == ann["occlusion"]
+
+        matrix = np.loadtxt(scene / f"{view}_order.csv", delimiter=",", ndmin=2)
+        assert matrix.shape == (n, n) and set(np.unique(matrix)) <= {0.0, -1.0}
+        instance_of = {a["id"]: a["instance_id"] for a in anns}
+        edges = {(instance_of[e["occluded"]], instance_of[e["occluder"]]) for e in image["occlusion_edges"]}
+        annotated = sorted(by_id)
+        for a in annotated:
+            for b in annotated:
+                assert (matrix[a - 1, b - 1] == -1) == ((a, b) in edges)
+        relation = image["relation_matrix"]  # ours: -1 where the column's object covers the row's
+        for r, a in enumerate(annotated):
+            for c, b in enumerate(annotated):
+                if relation[r][c] == -1:
+                    assert matrix[a - 1, b - 1] == -1
+
+        K = np.array(image["camera"]["K"])
+        params = read_json(scene / f"{view}_camera_params.json")
+        assert [params[k] for k in ("fx", "fy", "cx", "cy")] == [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+        assert (params["width"], params["height"]) == (image["width"], image["height"])
+
+        with h5py.File(scene / f"{view}_scene.hdf5", "r") as f:
+            cam_in_world = f["camera/poses_relative_to_world"][()]
+            assert np.allclose(cam_in_world[:3, 3] / 100, np.linalg.inv(image["camera"]["T_cam_from_world"])[:3, 3])
+            object_ids = list(f["objects/object_id"][()])
+            assert object_ids == sorted(categories)
+            assert list(f["objects/categories"][()]) == [categories[i] for i in object_ids]
+            poses = dict(zip(object_ids, f["objects/poses_relative_to_camera"][()]))
+            for i, ann in by_id.items():
+                assert np.allclose(poses[i][:3, :3], ann["pose"]["R"])
+                assert np.allclose(poses[i][:3, 3], np.array(ann["pose"]["t"]) * 100)  # cm
+            com = f["keypts/com/keypts_relative_to_camera"][()]
+            assert np.allclose(com[:, 1:], [poses[i][:3, 3] for i in object_ids])
+            shown = list(zip(f["keypts/byhand/object_id"][()], f["keypts/byhand/keypts_relative_to_camera"][()]))
+            hidden = list(zip(f["keypts/byhand/occluded_object_id"][()],
+                              f["keypts/byhand/occluded_keypts_relative_to_camera"][()]))
+        for ann in anns:
+            triplets = np.array(ann["keypoints"]).reshape(-1, 3)
+            mine_shown = [row for i, row in shown if i == ann["instance_id"]]
+            mine_hidden = [row for i, row in hidden if i == ann["instance_id"]]
+            assert len(mine_shown) == (triplets[:, 2] == 2).sum() and len(mine_shown) + len(mine_hidden) == len(triplets)
+            for rows, shown_here in ((mine_shown, True), (mine_hidden, False)):
+                for row in rows:  # each 3D keypoint projects onto its 2D label
+                    k, point = int(row[0]), row[1:]
+                    assert np.allclose((K @ point)[:2] / point[2], triplets[k, :2], atol=2e-3)
+                    assert (triplets[k, 2] == 2) == shown_here
+
+
+def test_exports_are_deterministic(dataset, tmp_path):
+    from generator.writers.bop import export_bop
+    from generator.writers.metagraspnet import export_metagraspnet
+
+    for name, export in (("bop", export_bop), ("mgn", export_metagraspnet)):
+        first, second = tmp_path / f"{name}1", tmp_path / f"{name}2"
+        export(dataset, first)
+        export(dataset, second)
+        files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
+        assert files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
+        assert all((first / p).read_bytes() == (second / p).read_bytes() for p in files)
+
+
+def test_metagraspnet_export_of_a_damaged_dataset_is_one_line_and_leaves_nothing(dataset, tmp_path):
+    damaged = tmp_path / "damaged"
+    shutil.copytree(dataset, damaged)
+    (damaged / "scenes" / "000000" / "order_001.json").unlink()
+    result = subprocess.run([sys.executable, "-m", "generator", "export", str(damaged), str(tmp_path / "mgn"),
+                             "--format", "metagraspnet"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode != 0
+    assert len(result.stderr.strip().splitlines()) == 1 and "order_001.json: missing" in result.stderr
+    assert not (tmp_path / "mgn").exists() and not list(tmp_path.glob(".mgn.*"))
