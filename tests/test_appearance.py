@@ -379,3 +379,19 @@ def test_ring_light_follows_the_camera_and_finishes_reach_the_shader(tmp_path):
         assert np.allclose(light[:3, 3], expected, atol=1e-6)
         assert np.allclose(-light[:3, 2], view.T_world_from_cam[:3, 2], atol=1e-6)
         assert rendered.rgb.mean() > 20
+
+
+def test_a_ycb_download_folder_gives_textured_classes(tmp_path):
+    from generator import meshes
+    from generator.library import resolve
+
+    obj = write_textured_box(tmp_path, "obj")
+    folder = tmp_path / "ycb" / "900_test_box" / "google_16k"
+    folder.mkdir(parents=True)
+    for path in tmp_path.iterdir():  # textured.obj with its MTL and texture, as the download has them
+        if path.is_file():
+            (folder / ("textured.obj" if path == obj else path.name)).write_bytes(path.read_bytes())
+    config = validate({"objects": {"classes": {"900_test_box": 1}, "mesh_paths": [str(tmp_path / "ycb")]}}, "ycb")
+    found = meshes.appearance(resolve(config).mesh("900_test_box", {"scale": 1.0}))
+    assert found is not None and found.base_color_texture.shape == (16, 48, 4)
+    assert found.corner_uvs.shape == (12, 3, 2)
