@@ -1,4 +1,6 @@
-# Quick default: a small demo dataset in a few minutes on 2 CPU cores.
+# Quick default: a small demo dataset in a few minutes on 2 CPU cores. Each bin is filled to 30% of
+# its volume (about 30 objects, in waves), so objects lie on one another: occlusion and layers worth
+# labelling.
 # Every key is optional; `python -m generator config-docs` lists all of them with defaults.
 dataset:
   scenes: 3
@@ -17,7 +19,7 @@ bin:
   klt: "6147"  # a VDA KLT 6147 (600 x 400 x 147 mm) with rim, ribs and handle openings
   color: [0.16, 0.22, 0.32]  # blue-grey polypropylene (linear RGB)
 objects:
-  count: [8, 14]
+  fill: 0.3
   classes: {box: 1, can: 1, bottle: 1, mug: 1, bowl: 1, fruit: 1}
 render:
   samples: 10
