@@ -311,3 +311,31 @@ def test_metagraspnet_export_of_a_damaged_dataset_is_one_line_and_leaves_nothing
     assert result.returncode != 0
     assert len(result.stderr.strip().splitlines()) == 1 and "order_001.json: missing" in result.stderr
     assert not (tmp_path / "mgn").exists() and not list(tmp_path.glob(".mgn.*"))
+
+
+def test_bop_textured_model_has_a_uv_per_vertex_and_its_texture():
+    import trimesh
+
+    from generator.meshes import APPEARANCE_KEY, Appearance
+    from generator.writers.bop import _model
+
+    mesh = trimesh.creation.box(extents=(0.04, 0.03, 0.02))
+    rng = np.random.default_rng(0)
+    corner_uvs = rng.uniform(0, 1, (len(mesh.faces), 3, 2))  # every corner its own uv: seams everywhere
+    texture = rng.integers(0, 256, (8, 16, 4), dtype=np.uint8)
+    mesh.metadata[APPEARANCE_KEY] = Appearance("box.obj", corner_uvs=corner_uvs, base_color_texture=texture)
+    ply, _, image = _model(mesh, (1.0, 1.0, 1.0), "obj_000001.png")
+    lines = ply.decode("ascii").splitlines()
+    assert "comment TextureFile obj_000001.png" in lines
+    assert np.array_equal(image, texture[..., :3])
+    end = lines.index("end_header")
+    props = [l.split()[-1] for l in lines[:end] if l.startswith("property") and "list" not in l]
+    n = int(next(l for l in lines if l.startswith("element vertex")).split()[-1])
+    rows = np.array([l.split() for l in lines[end + 1:end + 1 + n]], float)
+    faces = np.array([l.split() for l in lines[end + 1 + n:]], int)[:, 1:]
+    column = {name: k for k, name in enumerate(props)}
+    xyz = rows[:, [column["x"], column["y"], column["z"]]]
+    uv = rows[:, [column["texture_u"], column["texture_v"]]]
+    # each face corner keeps its position (mm, about the box centre) and its own uv
+    assert np.allclose(xyz[faces], mesh.vertices[mesh.faces] * 1000, atol=1e-6)
+    assert np.allclose(uv[faces], corner_uvs, atol=1e-6)

@@ -2,7 +2,8 @@
 
 Conventions are BOP's (docs/bop_datasets_format.md of the BOP toolkit):
 
-- Models are ASCII PLY in millimetres with vertex normals and vertex colours; the model origin is
+- Models are ASCII PLY in millimetres with vertex normals, vertex colours and, when the mesh file
+  has a colour texture, per-vertex texture coordinates and the texture; the model origin is
   the centre of the model's 3D bounding box, so every pose is shifted from binsynth's object frame
   (origin at the centre of mass) by that centre. ``models_info.json`` keeps where the centre of mass
   lies in the model frame (``binsynth_centre_of_mass``).
@@ -32,9 +33,10 @@ from generator import object_geometry
 from generator.labels.raster import rasterize_depth
 from generator.datasets import record_files
 from generator.library import resolve
+from generator.meshes import appearance
 from generator.template_schema import ObjectTemplate
 from generator.writers import atomic, layout
-from generator.writers.images import encode_png, read_depth_exr, read_rgb_png
+from generator.writers.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
 
 DEPTH_SCALE_MM = 0.1  # uint16 depth in 0.1 mm: up to 6.5 m
 SPLIT = "train_pbr"
@@ -68,12 +70,9 @@ def _linear_to_srgb8(color) -> np.ndarray:
     return np.round(srgb * 255).astype(np.uint8)
 
 
-def _vertex_colors(mesh, base_color_linear) -> np.ndarray:
+def _vertex_colors(mesh, found, base_color_linear) -> np.ndarray:
     """Per-vertex sRGB 8-bit colours: the mesh file's own corner colours averaged per vertex when it
     has them, else the material's base colour."""
-    from generator.meshes import appearance
-
-    found = appearance(mesh)
     if found is not None and found.corner_colors is not None:
         sums = np.zeros((len(mesh.vertices), 3))
         counts = np.zeros(len(mesh.vertices))
@@ -89,22 +88,38 @@ def bbox_centre(mesh) -> np.ndarray:
     return (lo + hi) / 2.0
 
 
-def _model(mesh, base_color_linear) -> tuple[bytes, np.ndarray]:
-    """ASCII PLY bytes of the model (mm, origin at the bounding-box centre) and its vertices as written."""
+def _model(mesh, base_color_linear, texture_name: str) -> tuple[bytes, np.ndarray, np.ndarray | None]:
+    """ASCII PLY bytes of the model (mm, origin at the bounding-box centre), its vertices as written,
+    and its colour texture (RGB, first row at the top) when the mesh file has one.
+
+    BOP's renderers take one texture coordinate per vertex, so a textured model has a vertex for
+    every distinct (vertex, uv) pair: vertices split along texture seams, keeping their normals."""
+    found = appearance(mesh)
     vertices = np.round((mesh.vertices - bbox_centre(mesh)) * 1000.0, 6)
     normals = np.round(mesh.vertex_normals, 6)  # trimesh weights face normals by their corner angles, as MeshLab
-    colors = _vertex_colors(mesh, base_color_linear)
+    colors = _vertex_colors(mesh, found, base_color_linear)
+    faces, columns, texture = mesh.faces, [vertices, normals, colors], None
+    textured = found is not None and found.textured and found.base_color_texture is not None
+    if textured:
+        corners = np.column_stack([faces.reshape(-1), found.corner_uvs.reshape(-1, 2)])
+        pairs, inverse = np.unique(corners, axis=0, return_inverse=True)
+        source = pairs[:, 0].astype(np.int64)
+        vertices, faces = vertices[source], inverse.reshape(-1, 3)
+        columns = [vertices, normals[source], colors[source], np.round(pairs[:, 1:], 6)]
+        texture = np.ascontiguousarray(found.base_color_texture[..., :3])
     header = "\n".join([
         "ply", "format ascii 1.0",
         "comment binsynth model: millimetres, origin at the centre of the 3D bounding box",
+        *([f"comment TextureFile {texture_name}"] if textured else []),
         f"element vertex {len(vertices)}",
         *(f"property float {name}" for name in ("x", "y", "z", "nx", "ny", "nz")),
         *(f"property uchar {name}" for name in ("red", "green", "blue")),
-        f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header", ""])
+        *(f"property float {name}" for name in (("texture_u", "texture_v") if textured else ())),
+        f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header", ""])
     body = io.StringIO()
-    np.savetxt(body, np.hstack([vertices, normals, colors]), fmt=["%.6f"] * 6 + ["%d"] * 3)
-    np.savetxt(body, np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]), fmt="%d")
-    return (header + body.getvalue()).encode("ascii"), vertices
+    np.savetxt(body, np.hstack(columns), fmt=["%.6f"] * 6 + ["%d"] * 3 + ["%.6f"] * (2 if textured else 0))
+    np.savetxt(body, np.hstack([np.full((len(faces), 1), 3), faces]), fmt="%d")
+    return (header + body.getvalue()).encode("ascii"), vertices, texture
 
 
 def diameter(points: np.ndarray) -> float:
@@ -202,8 +217,10 @@ def _write_bop(root: Path, out: Path) -> dict:
                 continue
             # a class model serves every instance: its colour is the class's first palette colour
             color = obj["material"]["base_color"] if obj_id >= PER_INSTANCE_BASE else template.material.palette[0]
-            ply, vertices = _model(mesh, color)
+            ply, vertices, texture = _model(mesh, color, f"obj_{obj_id:06d}.png")
             atomic.write_bytes(out / "models" / f"obj_{obj_id:06d}.ply", ply)
+            if texture is not None:
+                write_rgb_png(out / "models" / f"obj_{obj_id:06d}.png", texture)
             lo, hi = vertices.min(axis=0), vertices.max(axis=0)
             centre_mm = bbox_centre(mesh) * 1000.0
             models_info[str(obj_id)] = {
