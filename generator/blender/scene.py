@@ -140,7 +140,6 @@ def _image(pixels: np.ndarray, data: bool):
         image = bpy.data.images.new(name, width, height, alpha=True)
         image.colorspace_settings.name = "Non-Color" if data else "sRGB"
         image.pixels.foreach_set((pixels[::-1].astype(np.float32) / 255.0).ravel())  # Blender's rows go up
-        image.pack()  # held in memory: nothing refers to a file
     return image
 
 
