@@ -71,6 +71,14 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("out", type=Path, help="new output directory")
     export.add_argument("--format", choices=("bop", "metagraspnet"), default="bop")
 
+    ev_grasp = sub.add_parser("evaluate-grasps", help="success rate of suction and parallel-jaw grasp predictions")
+    ev_grasp.add_argument("--dataset", required=True, type=Path, help="a dataset generated with grasps.enabled")
+    ev_grasp.add_argument("--pred", required=True, type=Path,
+                          help="JSON list of {image_id, type: suction, pixel: [u, v], score} or "
+                               "{image_id, type: parallel_jaw, rect: [cx, cy, angle_deg, width, height], score}")
+    ev_grasp.add_argument("--tau", type=float, default=0.5, help="ground-truth grasps count from this score (default 0.5)")
+    ev_grasp.add_argument("--out", type=Path, help="also write the figures as JSON here")
+
     fit = sub.add_parser("fit", help="fit superquadric parts to one mesh (or mesh class) and print them")
     fit.add_argument("mesh", help="a mesh file (OBJ, PLY, STL, glTF/GLB) or a mesh class name such as 025_mug")
     fit.add_argument("--units", choices=("m", "cm", "mm"), default="m", help="units of the mesh file")
@@ -156,6 +164,26 @@ def _export(args) -> int:
 
     counts = export_bop(args.dataset, args.out)
     print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
+    return 0
+
+
+def _evaluate_grasps(args) -> int:
+    from generator.evaluate.metrics import EvaluationError
+    from generator.grasps.evaluate import evaluate_grasps, format_grasp_table
+    from generator.writers import atomic
+
+    gt = _read_json(args.dataset / "annotations.json", "annotations")
+    predictions = _read_json(args.pred, "grasp predictions")
+    config = load_config(args.dataset / "config.yaml")
+    try:
+        result = evaluate_grasps(args.dataset, gt, predictions, args.tau, config.grasps.suction_radius_m)
+    except EvaluationError as exc:
+        raise UsageError(f"{args.pred}: {exc}") from None
+    except (KeyError, TypeError, IndexError, ValueError) as exc:  # damaged or hand-edited records
+        raise UsageError(f"evaluate-grasps: malformed input ({type(exc).__name__}: {_one_line(exc)})") from None
+    print(format_grasp_table(result))
+    if args.out:
+        atomic.write_json(args.out, result)
     return 0
 
 
@@ -360,7 +388,8 @@ def _config_docs(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses, "worker": _worker, "export": _export, "fit": _fit,
+    commands = {"generate": _generate, "preview": _preview, "evaluate": _evaluate, "evaluate-poses": _evaluate_poses,
+                "evaluate-grasps": _evaluate_grasps, "worker": _worker, "export": _export, "fit": _fit,
                 "merge": _merge, "ray-submit": _ray_submit, "report": _report, "validate": _validate,
                 "config-docs": _config_docs}
     try:

@@ -352,6 +352,53 @@ class LabelsConfig(Section):
         0.03, ge=0, lt=1, description="convex parts of a mesh below this share of its volume are dropped before fitting")
 
 
+class GraspsConfig(Section):
+    """Grasp labels (README, "Grasp labels"): suction and parallel-jaw grasps per object."""
+
+    enabled: bool = Field(False, description="label suction and parallel-jaw grasps (scenes/<id>/grasps*.json, "
+                                             "annotation 'grasps')")
+    approach_cone_deg: float = Field(60.0, gt=0, le=180, description="a grasp is reachable when its approach lies "
+                                                                     "within this angle of straight down")
+    per_annotation: int = Field(3, ge=0, le=100, description="best grasps of each type copied into each annotation")
+    suction_candidates: int = Field(64, ge=1, le=4096, description="contact points sampled per object")
+    suction_radius_m: float = Field(0.01, gt=0, le=0.1, description="suction cup (rim) radius")
+    suction_vacuum_force_n: float = Field(25.0, gt=0, le=10000, description="vacuum force of the cup (pressure "
+                                                                           "difference times the cup's area)")
+    suction_friction: float = Field(0.5, gt=0, le=5, description="friction coefficient of the cup's rim")
+    suction_seal_tolerance_m: float = Field(0.003, gt=0, le=0.05, description="the rim seals when the surface "
+                                                                             "under it departs from a plane by "
+                                                                             "at most this (max - min height)")
+    suction_rim_points: int = Field(16, ge=4, le=256, description="points on the rim ring checked for the seal")
+    suction_cup_height_m: float = Field(0.02, gt=0, le=0.5, description="height of the cup (collision model)")
+    suction_shaft_radius_m: float = Field(0.008, gt=0, le=0.1, description="radius of the tool shaft above the cup")
+    suction_shaft_length_m: float = Field(0.2, gt=0, le=2, description="length of the tool shaft")
+    jaw_pairs: int = Field(48, ge=1, le=4096, description="antipodal contact pairs sampled per object")
+    jaw_approaches: int = Field(6, ge=1, le=64, description="approach directions around each pair's closing axis")
+    jaw_friction: float = Field(0.5, gt=0, le=5, description="finger friction coefficient: a pair is force "
+                                                             "closure when its minimum friction is at most this")
+    jaw_min_opening_m: float = Field(0.0, ge=0, le=1, description="narrowest contact width the jaw can hold")
+    jaw_max_opening_m: float = Field(0.085, gt=0, le=1, description="widest opening of the jaw")
+    jaw_clearance_m: float = Field(0.005, ge=0, le=0.1, description="the open jaw leaves this much room beside "
+                                                                    "each contact (collision model)")
+    jaw_finger_width_m: float = Field(0.02, gt=0, le=0.2, description="finger width, across the closing plane")
+    jaw_finger_thickness_m: float = Field(0.01, gt=0, le=0.1, description="finger thickness along the closing axis "
+                                                                          "(also the palm's)")
+    jaw_finger_length_m: float = Field(0.05, gt=0, le=0.5, description="finger length along the approach")
+    jaw_depth_m: float = Field(0.03, gt=0, le=0.5, description="how far the fingertips reach past the object's "
+                                                               "nearest point under the open jaw")
+
+    @model_validator(mode="after")
+    def _gripper(self):
+        if self.suction_shaft_radius_m > self.suction_radius_m:
+            raise ValueError("suction_shaft_radius_m must not exceed suction_radius_m")
+        if self.jaw_depth_m + self.jaw_clearance_m > self.jaw_finger_length_m:
+            raise ValueError("jaw_depth_m plus jaw_clearance_m must not exceed jaw_finger_length_m "
+                             "(the palm would meet the object)")
+        if self.jaw_min_opening_m + 2 * self.jaw_clearance_m >= self.jaw_max_opening_m:
+            raise ValueError("jaw_max_opening_m must exceed jaw_min_opening_m plus twice jaw_clearance_m")
+        return self
+
+
 class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
     camera: CameraConfig = CameraConfig()
@@ -361,6 +408,7 @@ class Config(Section):
     lighting: LightingConfig = LightingConfig()
     render: RenderConfig = RenderConfig()
     labels: LabelsConfig = LabelsConfig()
+    grasps: GraspsConfig = GraspsConfig()
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")

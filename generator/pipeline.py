@@ -20,6 +20,7 @@ import yaml
 
 import generator
 from generator.config import Config
+from generator.grasps import labelling as grasp_labels
 from generator.labels.annotate import SceneObject, ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.layout import DIFFICULTY_EMPTY
@@ -70,7 +71,7 @@ def _order_record(recipe: SceneRecipe, view_id: int, labels: ViewLabels) -> dict
 
 
 def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityLayout, image_records: list,
-                  annotation_records: list) -> dict:
+                  annotation_records: list, grasps: dict | None = None) -> dict:
     return {
         "scene_id": recipe.scene_id,
         "recipe": recipe.to_dict(),
@@ -82,6 +83,7 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
         "removed": [asdict(r) for r in physics.removed],
         "physics": {"waves": physics.waves},
         "gravity_layout": _gravity_record(gravity),
+        **({"grasps": grasps} if grasps is not None else {}),  # only with grasps.enabled: other records stay as they were
         "images": image_records,
         "annotations": annotation_records,
     }
@@ -102,7 +104,7 @@ def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult, library: Library
 
 
 def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered: RenderedView, config: Config,
-                times: StageTimes) -> tuple[dict, list]:
+                times: StageTimes, grasps=None) -> tuple[dict, list]:
     view = recipe.views[rendered.view_id]
     start = time.perf_counter()
     meshes, bin_mesh, objects = geometry
@@ -112,7 +114,13 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
                         view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels)
     files = layout.view_files(recipe.scene_id, view.view_id)
     image = coco.image_record(recipe, view, files, labels, rendered.exposure_ev, config.camera.view_transform)
-    annotations = coco.annotation_records(recipe, view, labels)
+    grasp_record = grasp_summaries = None
+    if grasps is not None:
+        annotated = {o.visible.instance_id: coco.annotation_id(image["id"], o.visible.instance_id) for o in labels.objects}
+        grasp_record, grasp_summaries = grasp_labels.label_view(
+            grasps, recipe.scene_id, view.view_id, image["id"], annotated, view.intrinsics.K, view.T_cam_from_world,
+            rendered.instance_map, rendered.depth, config.grasps, config.labels.keypoint_depth_tol_m)
+    annotations = coco.annotation_records(recipe, view, labels, grasp_summaries)
     labels_s = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -121,6 +129,8 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     images.write_depth_exr(scene_dir / Path(files["depth"]).name, rendered.depth)
     images.write_instance_png(scene_dir / Path(files["instance"]).name, rendered.instance_map)
     atomic.write_json(scene_dir / Path(files["order"]).name, _order_record(recipe, view.view_id, labels))
+    if grasp_record is not None:
+        atomic.write_json(scene_dir / grasp_labels.view_file(view.view_id), grasp_record)
     writing_s = time.perf_counter() - start
 
     times.render += rendered.render_seconds
@@ -184,9 +194,10 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     meshes = geometry[0]
     start = time.perf_counter()
     gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels, recipe.bin.centre_xy())
+    grasps = grasp_labels.label_scene(recipe, physics, library, geometry[1], config.grasps) if config.grasps.enabled else None
     times.labels += time.perf_counter() - start
     for rendered in backend.render_views(scene, recipe, config, scratch):
-        image, annotations = _write_view(partial, recipe, geometry, rendered, config, times)
+        image, annotations = _write_view(partial, recipe, geometry, rendered, config, times, grasps)
         image_records.append(image)
         annotation_records += annotations
         if on_view:
@@ -199,8 +210,11 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
         "render_s_per_view": [round(t, 4) for t in times.render_per_view[first_view:]],
         "labels_s_per_view": [round(t, 4) for t in times.labels_per_view[first_view:]],
     })
+    if grasps is not None:
+        atomic.write_json(partial / grasp_labels.SCENE_FILE, grasp_labels.scene_file_record(scene_id, grasps))
     atomic.write_json(partial / layout.SCENE_RECORD,
-                      _scene_record(recipe, physics, gravity, image_records, annotation_records))
+                      _scene_record(recipe, physics, gravity, image_records, annotation_records,
+                                    grasp_labels.scene_summary(scene_id, grasps) if grasps is not None else None))
     atomic.fsync_dir(partial)
     partial.rename(final_dir)
     atomic.fsync_dir(scenes_root)

@@ -62,7 +62,8 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
     }
 
 
-def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> list[dict]:
+def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels, grasps: dict | None = None) -> list[dict]:
+    """``grasps``: instance_id -> the annotation's grasp summary (grasps.enabled), else no key."""
     category = {inst.instance_id: inst.category_id for inst in recipe.objects}
     img = image_id(recipe.scene_id, view.view_id)
     return [
@@ -87,6 +88,7 @@ def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels) -> l
             "num_keypoints": o.num_keypoints,
             "pose": o.pose,
             "superquadrics": o.superquadrics,
+            **({"grasps": grasps[o.visible.instance_id]} if grasps is not None else {}),
         }
         for o in labels.objects
     ]

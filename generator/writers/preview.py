@@ -45,6 +45,9 @@ def overlay(rgb: np.ndarray, image: dict, annotations: list[dict], superquadrics
             cv2.arrowedLine(canvas, centres[edge["occluder"]], centres[edge["occluded"]], (255, 255, 255), 2,
                             cv2.LINE_AA, tipLength=0.15)
     for ann in annotations:
+        if "grasps" in ann:
+            _draw_grasps(canvas, ann["grasps"], scale)
+    for ann in annotations:
         x, y = centres[ann["id"]]
         text = f"{100 * ann['occlusion']:.0f}%"
         for color, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
@@ -53,6 +56,26 @@ def overlay(rgb: np.ndarray, image: dict, annotations: list[dict], superquadrics
     cv2.putText(canvas, header, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(canvas, header, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
     return canvas
+
+
+def _draw_grasps(canvas: np.ndarray, grasps: dict, scale: int) -> None:
+    """An annotation's best grasps: jaw rectangles (the closing sides bold) and suction dots,
+    coloured from red (score 0) to green (score 1)."""
+    from generator.grasps.views import rectangle_corners
+
+    def color(score: float) -> tuple:
+        return (float(255 * (1 - score)), float(80 + 175 * score), 40.0)
+
+    for g in grasps.get("best_parallel_jaw", []):
+        corners = np.round(rectangle_corners(g["rect"]) * scale).astype(np.int32)
+        cv2.polylines(canvas, [corners], True, color(g["score"]), 1, cv2.LINE_AA)
+        for a, b in ((0, 3), (1, 2)):  # the finger sides, across the closing axis
+            cv2.line(canvas, tuple(int(c) for c in corners[a]), tuple(int(c) for c in corners[b]), color(g["score"]), 2,
+                     cv2.LINE_AA)
+    for g in grasps.get("best_suction", []):
+        centre = tuple(int(round(c * scale)) for c in g["pixel"])
+        cv2.circle(canvas, centre, 4, (0, 0, 0), -1, cv2.LINE_AA)
+        cv2.circle(canvas, centre, 3, color(g["score"]), -1, cv2.LINE_AA)
 
 
 def _draw_superquadric(canvas: np.ndarray, part: dict, K: np.ndarray) -> None:

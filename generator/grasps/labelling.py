@@ -1,0 +1,81 @@
+"""The grasp labels of a scene and of its views, as the pipeline writes them.
+
+Files (README, "Grasp labels"): ``scenes/<id>/grasps.json`` holds every candidate of the scene
+in the world frame with its reach and what blocked it; ``scenes/<id>/grasps_<view>.json`` the
+kept grasps of each annotated object projected into that view. ``scene.json`` ``grasps`` and
+each annotation's ``grasps`` carry counts (and the annotation its best few grasps)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from generator import meshes
+from generator.grasps.candidates import MEMO_SIZE, SamplingSettings, object_grasps
+from generator.grasps.scene import PlacedObject, SceneGrasps, convex_hulls, scene_grasps
+from generator.grasps.views import annotation_summary, view_grasps, world_record
+
+SCENE_FILE = "grasps.json"
+KINDS = ("suction", "parallel_jaw")
+
+
+def view_file(view_id: int) -> str:
+    return f"grasps_{view_id:03d}.json"
+
+
+def label_scene(recipe, physics, library, bin_mesh, cfg) -> SceneGrasps:
+    """Candidates per object (cached by mesh content), moved to the settled poses and checked."""
+    settings = SamplingSettings.from_config(cfg)
+    placed = []
+    for inst in recipe.objects:
+        if inst.instance_id not in physics.poses:
+            continue
+        pose = physics.poses[inst.instance_id]
+        geometry = library.geometry(inst.template, inst.dimensions)
+        placed.append(PlacedObject(
+            inst.instance_id, pose, library.mass_kg(inst.template, inst.dimensions), _hulls(geometry),
+            # mesh classes recur in every scene: their candidates are worth a file in the user cache
+            object_grasps(geometry.mesh, settings, on_disk=library.template(inst.template).mesh is not None)))
+    return scene_grasps(placed, bin_mesh, cfg)
+
+
+_HULLS: dict[str, list] = {}
+
+
+def _hulls(geometry) -> list:
+    """The instance's convex collision pieces (the whole hull for convex classes), object frame,
+    memoised by mesh content (hulls of the same pieces every scene would cost more than the checks)."""
+    key = meshes.mesh_digest(geometry.mesh)
+    if key not in _HULLS:
+        if len(_HULLS) >= MEMO_SIZE:
+            _HULLS.pop(next(iter(_HULLS)))
+        _HULLS[key] = convex_hulls(list(geometry.collision_parts) or [np.asarray(geometry.mesh.vertices)])
+    return _HULLS[key]
+
+
+def scene_file_record(scene_id: int, grasps: SceneGrasps) -> dict:
+    return {"scene_id": scene_id, "frame": "world",
+            **{kind: world_record(getattr(grasps, kind), kind) for kind in KINDS}}
+
+
+def scene_summary(scene_id: int, grasps: SceneGrasps) -> dict:
+    """scene.json ``grasps``: where the grasps are and how many survived each check, per type."""
+    summary = {"file": f"scenes/{scene_id:06d}/{SCENE_FILE}"}
+    for kind in KINDS:
+        table = getattr(grasps, kind)
+        checked = [b for b in table.blocked_by if b is not None]
+        summary[kind] = {"candidates": len(table.score), "reachable": int(table.reachable.sum()),
+                         "collision_free": sum(1 for b in checked if not b),
+                         "kept_per_object": {str(i): int(np.sum(table.kept & (table.instance_id == i)))
+                                             for i in sorted(set(table.instance_id.tolist()))}}
+    return summary
+
+
+def label_view(grasps: SceneGrasps, scene_id: int, view_id: int, image_id: int, annotation_ids: dict[int, int],
+               K, T_cam_from_world, instance_map, depth, cfg, depth_tol: float) -> tuple[dict, dict[int, dict]]:
+    """(the view's grasp file record, instance_id -> the annotation's ``grasps`` summary) for the
+    annotated objects (``annotation_ids``: instance_id -> annotation id)."""
+    per_object = view_grasps(grasps, sorted(annotation_ids), K, T_cam_from_world, instance_map, depth, cfg, depth_tol)
+    record = {"scene_id": scene_id, "view_id": view_id, "image_id": image_id,
+              "objects": [{"annotation_id": annotation_ids[i], "instance_id": i, **per_object[i]}
+                          for i in sorted(annotation_ids)]}
+    return record, {i: annotation_summary(per_object[i], cfg.per_annotation) for i in annotation_ids}
