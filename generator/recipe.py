@@ -481,8 +481,11 @@ def _fill_drafts(config: Config, library: Library, bin_params: BinParams, rng: n
         hulls.append(float(library.geometry(draft[0].name, draft[1]).mesh.convex_hull.volume))
     half_x, half_y = (FILL_SPAWN_FOOTPRINT * h for h in bin_params.inner_floor_half_extents())
     column = 4 * half_x * half_y * SPAWN_COLUMN_DEPTHS * (bin_params.rim_z() - bin_params.floor_z())
-    boxes = [float(np.prod(np.subtract(*_spawn_box(library, t.name, d, q)[::-1]))) for t, d, _, q in drafts]
-    return drafts, _fill_waves(hulls, boxes, inner, column)
+    box_volumes = []
+    for template, dims, _, quaternion in drafts:
+        lo, hi = _spawn_box(library, template.name, dims, quaternion)
+        box_volumes.append(float(np.prod(hi - lo)))
+    return drafts, _fill_waves(hulls, box_volumes, inner, column)
 
 
 def _wave_offsets(bin_params: BinParams, boxes: list, spawn_gap: float, fill: bool,

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+import bpy
 import numpy as np
 import trimesh
 
@@ -69,8 +70,6 @@ def add_hull_proxy(obj):
     hull = reduced_hull(local.reshape(-1, 3))
     if hull is None:
         return None
-    import bpy
-
     data = bpy.data.meshes.new(obj.name + HULL_PROXY_SUFFIX)
     data.from_pydata(hull.vertices.tolist(), [], hull.faces.tolist())
     child = bpy.data.objects.new(obj.name + HULL_PROXY_SUFFIX, data)
