@@ -67,7 +67,7 @@ def _npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 def _hdf5(path: Path, datasets: dict[str, np.ndarray]) -> None:
     """One file of datasets named by their group path; no modification times, so bytes repeat."""
     def write(temp: str) -> None:
-        with h5py.File(temp, "w", track_order=True) as f:
+        with h5py.File(temp, "w") as f:
             for name, data in datasets.items():
                 f.create_dataset(name, data=data, track_times=False)
 
