@@ -194,7 +194,7 @@ def superquadric_parts(template: ObjectTemplate, dimensions: dict[str, float], c
     """The instance's superquadric parts in its object frame: exact (declared) for procedural
     shapes; for mesh classes ``class_fit`` (the class's fit at scale 1, object frame) scaled."""
     if template.shape is not None:
-        return [Superquadric(e1, e2, tuple(scale), rotation_about((0, 0, 1), math.degrees(yaw)), np.asarray(centre))
-                for e1, e2, scale, centre, yaw in shapes.object_superquadric_parts(template.shape, dimensions)]
+        return [Superquadric(e1, e2, tuple(scale), rotation_about(axis, angle_deg), np.asarray(centre))
+                for e1, e2, scale, centre, (axis, angle_deg) in shapes.object_superquadric_parts(template.shape, dimensions)]
     s = dimensions.get("scale", 1.0)
     return [Superquadric(q.eps1, q.eps2, tuple(s * a for a in q.scale), q.R, s * q.t) for q in class_fit.parts]

@@ -314,13 +314,25 @@ def _bottle_parts_sq(radius_m, height_m, neck_radius_m):
             (0.1, 1.0, (1.05 * n, 1.05 * n, 0.09 * h), (0.0, 0.0, 0.91 * h))]
 
 
+MUG_HANDLE_SEGMENTS = 5
+
+
 def _mug_parts_sq(radius_m, height_m, wall_m):
+    """The body, and the handle as short round-section pieces along its arc: one solid part would
+    fill the handle's opening, which is not the mug."""
     handle_r = 0.32 * height_m
     minor = max(0.5 * min(wall_m, 0.3 * radius_m), 0.05 * handle_r) * 1.4
-    reach = radius_m - 0.25 * handle_r + handle_r - radius_m  # how far the handle sticks out
-    return [(0.1, 1.0, (radius_m, radius_m, height_m / 2), (0.0, 0.0, height_m / 2)),
-            (0.5, 0.5, (reach / 2 + minor, minor, handle_r * math.sin(math.radians(75)) + minor),
-             (radius_m + reach / 2 - minor / 2, 0.0, 0.5 * height_m))]
+    centre = np.array([radius_m - 0.25 * handle_r, 0.0, 0.5 * height_m])  # the arc of _mug_handle
+    edges = np.radians(np.linspace(-75.0, 75.0, MUG_HANDLE_SEGMENTS + 1))
+    half_span = (edges[1] - edges[0]) / 2
+    # each piece is a chord of the arc, put halfway between chord and arc so it strays least from the tube
+    mid_radius = handle_r * (1 + math.cos(half_span)) / 2
+    parts = [(0.1, 1.0, (radius_m, radius_m, height_m / 2), (0.0, 0.0, height_m / 2))]
+    for a in (edges[:-1] + edges[1:]) / 2:
+        parts.append((0.3, 1.0, (0.9 * minor, 0.9 * minor, handle_r * math.sin(half_span)),
+                      tuple(centre + mid_radius * np.array([math.cos(a), 0.0, math.sin(a)])),
+                      ((0.0, 1.0, 0.0), -math.degrees(a))))  # local z along the arc's tangent
+    return parts
 
 
 def _bowl_parts_sq(radius_m, height_m, wall_m):
@@ -328,10 +340,10 @@ def _bowl_parts_sq(radius_m, height_m, wall_m):
 
 
 def _ring_segments_sq(mid_radius, radial_half, height_half, eps1, eps2, segments: int = 8):
-    """A ring as ``segments`` pieces around z, each turned to face outwards (5-tuples with a yaw)."""
+    """A ring as ``segments`` pieces around z, each turned to face outwards."""
     tangential_half = math.pi * mid_radius / segments * 1.05  # a little overlap closes the gaps
     return [(eps1, eps2, (radial_half, tangential_half, height_half),
-             (mid_radius * math.cos(a), mid_radius * math.sin(a), 0.0), a)
+             (mid_radius * math.cos(a), mid_radius * math.sin(a), 0.0), ((0.0, 0.0, 1.0), math.degrees(a)))
             for a in np.linspace(0.0, 2 * math.pi, segments, endpoint=False)]
 
 
@@ -366,7 +378,8 @@ class ShapeDef:
     mesh: Callable[..., trimesh.Trimesh]
     keypoints: Callable[..., list[tuple[str, tuple[float, float, float]]]]
     skeleton: Callable[[list[str]], list[tuple[str, str]]]
-    superquadric_parts: Callable[..., list[tuple]]  # (eps1, eps2, (a_x, a_y, a_z), centre[, yaw about z])
+    # (eps1, eps2, (a_x, a_y, a_z), centre[, (axis, angle in degrees): the part's rotation, default none])
+    superquadric_parts: Callable[..., list[tuple]]
     # name -> rotation about an axis through the centre of mass: (axis, angle in degrees; None = any angle)
     symmetries: Mapping[str, tuple[tuple[float, float, float], float | None]] = field(default_factory=dict)
     collision_parts: Callable[..., list[np.ndarray]] | None = None  # None: the mesh's convex hull
@@ -407,7 +420,7 @@ def object_geometry(shape: str, dimensions: dict[str, float]) -> tuple[trimesh.T
 
 
 def object_superquadric_parts(shape: str, dimensions: dict[str, float]) -> list[tuple]:
-    """[(eps1, eps2, (a_x, a_y, a_z), centre, yaw about z)] in the object frame (origin at the centre of mass)."""
+    """[(eps1, eps2, (a_x, a_y, a_z), centre, (axis, angle_deg))] in the object frame (origin at the centre of mass)."""
     return list(_cached_geometry(shape, tuple(sorted(dimensions.items())))[2][1])
 
 
@@ -426,7 +439,8 @@ def _cached_geometry(shape: str, dimensions: tuple) -> tuple[trimesh.Trimesh, li
     parts = [p - centre for p in definition.collision_parts(**dimensions)] if definition.collision_parts else []
     named = definition.keypoints(**dimensions)
     keypoints = ([n for n, _ in named], np.array([p for _, p in named], dtype=float) - centre)
-    superquadrics = [(part[0], part[1], part[2], tuple(np.asarray(part[3]) - centre), part[4] if len(part) > 4 else 0.0)
+    superquadrics = [(part[0], part[1], part[2], tuple(np.asarray(part[3]) - centre),
+                      part[4] if len(part) > 4 else ((0.0, 0.0, 1.0), 0.0))
                      for part in definition.superquadric_parts(**dimensions)]
     return mesh, parts, (keypoints, superquadrics)
 

@@ -210,13 +210,17 @@ def test_bop_export_matches_the_coco_labels(any_dataset, tmp_path):
             else:  # procedural instances each have their own dimensions, so their own model
                 assert entry["obj_id"] == 1_000_000 + image["scene_id"] * 1000 + ann["instance_id"]
             assert np.allclose(np.array(entry["cam_R_m2c"]).reshape(3, 3), ann["pose"]["R"])
-            assert np.allclose(np.array(entry["cam_t_m2c"]) / 1000.0, ann["pose"]["t"])
+            # the BOP model origin is its bounding-box centre; binsynth's pose is the centre of mass's
+            com = np.array(models[str(entry["obj_id"])]["binsynth_centre_of_mass"])
+            R_m2c = np.array(entry["cam_R_m2c"]).reshape(3, 3)
+            assert np.allclose((R_m2c @ com + entry["cam_t_m2c"]) / 1000.0, ann["pose"]["t"])
             stem = f"{image['view_id']:06d}_{gt_id:06d}.png"
             visib = cv2.imread(str(scene_dir / "mask_visib" / stem), cv2.IMREAD_UNCHANGED) > 0
             full = cv2.imread(str(scene_dir / "mask" / stem), cv2.IMREAD_UNCHANGED) > 0
             assert np.array_equal(visib, mask_utils.decode(ann["segmentation"]).astype(bool))
             assert np.array_equal(full, mask_utils.decode(ann["amodal_segmentation"]).astype(bool))
-            assert info["px_count_visib"] == ann["area"] and info["bbox_visib"] == ann["bbox"]
+            x, y, w, h = ann["bbox"]  # BOP's box is max - min on pixel indices, COCO's counts pixels
+            assert info["px_count_visib"] == ann["area"] and info["bbox_visib"] == [x, y, w - 1, h - 1]
             assert info["px_count_all"] >= full.sum() and info["px_count_valid"] <= full.sum()
             assert info["visib_fract"] == pytest.approx(info["px_count_visib"] / info["px_count_all"])
             model = trimesh.load(out / "models" / f"obj_{entry['obj_id']:06d}.ply")

@@ -261,3 +261,35 @@ def test_fit_limits_come_from_the_config_and_change_nothing_else(tmp_path, monke
     monkeypatch.setenv("BINSYNTH_CACHE_DIR", str(tmp_path))
     assert len(defaults.class_fit("025_mug").parts) >= 2
     assert len(limited.class_fit("025_mug").parts) == 1
+
+
+def test_every_part_of_the_mug_projects_inside_its_silhouette():
+    """From any side, each superquadric part of the mug lies inside the mug's silhouette; seen
+    along y, the handle's opening is empty, so a part that fills it fails (the old one-piece handle)."""
+    from scipy.ndimage import binary_dilation
+    from scipy.spatial.transform import Rotation
+
+    from generator.camera import look_at, project
+    from generator.config import Config
+    from generator.labels.raster import rasterize_depth, to_camera
+    from generator.library import resolve
+    from generator.object_geometry import nominal_dimensions
+
+    library = resolve(Config())
+    dims = nominal_dimensions(library.template("mug"))
+    mesh, parts = library.mesh("mug", dims), library.superquadrics("mug", dims)
+    size, focal = 512, 5000.0  # 2 m away with a long lens: nearly orthographic, 0.4 mm pixels
+    K = np.array([[focal, 0, size / 2], [0, focal, size / 2], [0, 0, 1]])
+    directions = [(0, 1, 0), (0, -1, 0), (1, 0, 0), (0, 0, 1)] + list(Rotation.random(4, random_state=3).apply([0, 0, 1]))
+    for direction in directions:
+        direction = np.asarray(direction, float) / np.linalg.norm(direction)
+        T_world_from_cam = look_at(2.0 * direction + [0, 0, 1e-6], np.zeros(3))
+        T_cam_from_world = np.linalg.inv(T_world_from_cam)
+        silhouette = np.isfinite(rasterize_depth(to_camera(mesh.vertices, T_cam_from_world), mesh.faces, K, size, size))
+        silhouette = binary_dilation(silhouette, iterations=2)  # under a millimetre of slack for the sampling
+        for k, part in enumerate(parts):
+            uv, _ = project(K, T_cam_from_world, part.sample_surface(1500))
+            pixels = np.floor(uv).astype(int)
+            assert ((pixels >= 0) & (pixels < size)).all()
+            inside = silhouette[pixels[:, 1], pixels[:, 0]].mean()
+            assert inside > 0.995, (k, direction, inside)
