@@ -160,11 +160,15 @@ HOMOGENEOUS = {
     "camera": {"width": 96, "height": 72, "elevation_deg": [85, 90], "distance_m": [0.55, 0.6]},
     "bin": {"outer_length_m": 0.32, "outer_width_m": 0.22, "height_m": 0.15, "corner_radius_m": 0.015},
     "objects": {"fill": 0.4, "classes": {"bracket": 1}},
+    # 60 frames are too few for some of this pile's waves: they are dropped again from seeded spawn
+    # poses and then settle, so the cross-process check below covers re-drops too
+    "physics": {"max_frames": 60},
     "render": RENDER,
 }
 
 
-def test_a_homogeneous_bin_of_60_brackets_settles_is_labelled_and_is_deterministic_across_processes(tmp_path):
+def test_a_homogeneous_bin_of_60_brackets_settles_with_redrops_is_labelled_and_deterministic_across_processes(
+        tmp_path):
     config = validate(HOMOGENEOUS, "homogeneous test")
     library = resolve(config)
     out = tmp_path / "ds"
@@ -173,6 +177,7 @@ def test_a_homogeneous_bin_of_60_brackets_settles_is_labelled_and_is_determinist
     assert len(scene["recipe"]["objects"]) >= 60
     assert {o["template"] for o in scene["recipe"]["objects"]} == {"bracket"}
     check_pile(scene, library)
+    assert sum(w["redrops"] for w in scene["physics"]["waves"]) >= 1
     coco = read_json(out / "annotations.json")
     assert [c["name"] for c in coco["categories"]] == ["bracket"]
     assert {a["category_id"] for a in coco["annotations"]} == {coco["categories"][0]["id"]}
