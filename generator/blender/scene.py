@@ -56,6 +56,9 @@ def _finished(name: str, m: MaterialParams):
     inputs["Sheen Weight"].default_value = m.sheen
     inputs["Transmission Weight"].default_value = m.transmission
     if m.subsurface > 0:  # scattering under the skin takes on the skin's colour
+        # a diffusion profile (Christensen-Burley) rather than random-walk tracing: cheaper per sample,
+        # and over a fruit skin's few millimetres seen from a metre the two look alike
+        bsdf.subsurface_method = "BURLEY"
         inputs["Subsurface Weight"].default_value = m.subsurface
         inputs["Subsurface Scale"].default_value = m.subsurface_scale_m
         inputs["Subsurface Radius"].default_value = (1.0, 0.45, 0.25)  # red light travels furthest in tissue
