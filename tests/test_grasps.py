@@ -84,7 +84,7 @@ def test_wrench_resistance_drops_with_the_lever_arm_as_the_formula_says():
     np.testing.assert_allclose(required, mass * G * (1 + d / r), rtol=1e-12)
     score = models.suction_score(required, vacuum)
     np.testing.assert_allclose(score, np.clip(1 - mass * G * (1 + d / r) / vacuum, 0, 1), rtol=1e-12)
-    assert np.all(np.diff(score) < 0) or score[-1] == 0
+    assert np.all(np.diff(score) < 0)  # V_req stays below V here, so nothing is clipped
 
 
 def test_side_pick_needs_friction_against_the_shear():
@@ -284,6 +284,23 @@ def grasp_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("ds_grasps") / "dataset"
     generate_dataset(validate(GRASP_CONFIG, "grasp test config"), out)
     return out
+
+
+def test_grasp_labels_are_byte_identical_through_the_cli(grasp_dataset, tmp_path):
+    """Same config and seed in another process (empty in-memory caches): the same bytes."""
+    import yaml
+
+    config = tmp_path / "grasps.yaml"
+    config.write_text(yaml.safe_dump(GRASP_CONFIG), encoding="utf-8")
+    out = tmp_path / "cli"
+    result = subprocess.run([sys.executable, "-m", "generator", "generate", "--config", str(config), "--out", str(out),
+                             "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    names = sorted(p.name for p in (grasp_dataset / "scenes/000000").glob("grasps*.json"))
+    assert names == ["grasps.json", "grasps_000.json", "grasps_001.json"]
+    for name in names + ["scene.json"]:
+        assert (out / "scenes/000000" / name).read_bytes() == (grasp_dataset / "scenes/000000" / name).read_bytes()
+    assert (out / "annotations.json").read_bytes() == (grasp_dataset / "annotations.json").read_bytes()
 
 
 def test_generated_grasp_labels_are_consistent(grasp_dataset):
