@@ -155,6 +155,7 @@ def _band_texture():
 
 def write_textured_box(folder: Path, kind: str) -> Path:
     import trimesh
+    from PIL import Image
 
     vertices, faces, uvs, colours, _ = _box_with_face_corners()
     mesh = trimesh.Trimesh(vertices, faces, process=False)
@@ -162,12 +163,20 @@ def write_textured_box(folder: Path, kind: str) -> Path:
     if kind == "ply":
         mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=colours)
     else:
+        # flat normal, bump and metallic-roughness maps: the whole material path runs, the colours stay
+        flat = {"normal": (128, 128, 255), "grey": (128, 128, 128), "rough": (0, 153, 0)}
+        maps = {k: Image.new("RGB", (8, 8), v) for k, v in flat.items()}
         material = (trimesh.visual.material.SimpleMaterial(image=_band_texture()) if kind == "obj" else
                     trimesh.visual.material.PBRMaterial(baseColorTexture=_band_texture(), metallicFactor=0.0,
-                                                        roughnessFactor=0.6))
+                                                        roughnessFactor=1.0, normalTexture=maps["normal"],
+                                                        metallicRoughnessTexture=maps["rough"]))
         mesh.visual = trimesh.visual.TextureVisuals(uv=uvs, material=material)
     path = folder / f"textured_box.{'glb' if kind == 'glb' else kind}"
     mesh.export(path)
+    if kind == "obj":  # trimesh writes only the colour map; add a bump map as YCB-style MTLs may have
+        maps["grey"].save(folder / "bump.png")
+        mtl = next(folder.glob("*.mtl"))
+        mtl.write_text(mtl.read_text().rstrip("\n") + "\nmap_Bump -bm 1.0 bump.png\n")
     return path
 
 
@@ -394,4 +403,6 @@ def test_a_ycb_download_folder_gives_textured_classes(tmp_path):
     config = validate({"objects": {"classes": {"900_test_box": 1}, "mesh_paths": [str(tmp_path / "ycb")]}}, "ycb")
     found = meshes.appearance(resolve(config).mesh("900_test_box", {"scale": 1.0}))
     assert found is not None and found.base_color_texture.shape == (16, 48, 4)
+    assert found.bump_texture.shape == (8, 8, 4)  # the MTL's bump map
+    assert found.roughness == round((2 / (1 + 2)) ** 0.25, 6)  # Ns 1 as a Blinn-Phong exponent (trimesh writes it)
     assert found.corner_uvs.shape == (12, 3, 2)
