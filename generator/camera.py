@@ -71,11 +71,20 @@ def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
+def project_camera(K: np.ndarray, points_cam: np.ndarray, orthographic: bool = False) -> np.ndarray:
+    """(..., 3) camera-frame points -> (..., 2) continuous pixel coordinates: pixel (row i, column j)
+    covers [j, j + 1) x [i, i + 1). The one projection of the package (labels, rasteriser,
+    keypoints, previews). ``orthographic``: u = fx * x + cx, K's focal lengths in pixels per metre."""
+    scale = 1.0 if orthographic else points_cam[..., 2]
+    u = K[0, 0] * points_cam[..., 0] / scale + K[0, 2]
+    v = K[1, 1] * points_cam[..., 1] / scale + K[1, 2]
+    return np.stack([u, v], axis=-1)
+
+
 def project(K: np.ndarray, T_cam_from_world: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N,3) world points -> ((N,2) continuous pixel coordinates, (N,) camera-frame z)."""
     p = points_world @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
-    uv = (p @ K.T)[:, :2] / p[:, 2:3]
-    return uv, p[:, 2]
+    return project_camera(K, p), p[:, 2]
 
 
 def backproject(depth: np.ndarray, K: np.ndarray, T_world_from_cam: np.ndarray) -> np.ndarray:

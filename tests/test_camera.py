@@ -139,3 +139,16 @@ def test_non_square_pixels_render_and_depth_reprojects_across_views(tmp_path, ca
     images = assert_views_agree(out, K)
     assert len(images) == views
     assert all("calibration" not in image["camera"] for image in images)  # no file, no record
+
+
+def test_the_one_projection_agrees_with_the_homogeneous_pinhole_form():
+    from generator.camera import project_camera
+
+    rng = np.random.default_rng(5)
+    K = np.array([[615.3, 0.0, 322.1], [0.0, 615.7, 238.9], [0.0, 0.0, 1.0]])
+    points = rng.uniform([-0.3, -0.2, 0.4], [0.3, 0.2, 2.0], (500, 3))
+    homogeneous = (points @ K.T)[:, :2] / points[:, 2:3]
+    assert np.allclose(project_camera(K, points), homogeneous, rtol=0, atol=1e-9)
+    assert project_camera(K, points.reshape(50, 10, 3)).shape == (50, 10, 2)  # any leading shape (triangles)
+    orthographic = project_camera(K, points, orthographic=True)
+    assert np.allclose(orthographic, points[:, :2] * [615.3, 615.7] + [322.1, 238.9])

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from generator.camera import project_camera
 from generator.labels.raster import mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
 
 SCENE_IN_FRONT_TOLERANCE_M = 1e-4  # a surface touching the object (floor contact) does not hide it
@@ -58,7 +59,7 @@ def view_masks(instance_map: np.ndarray, meshes: dict[int, object], bin_mesh, K:
             scene_in_front = scene_depth[y0:y1, x0:x1] < crop - SCENE_IN_FRONT_TOLERANCE_M
             unoccluded[y0:y1, x0:x1] |= np.isfinite(crop) & ~scene_in_front
             alone[y0:y1, x0:x1] = crop
-        uv = cam[:, :2] / cam[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        uv = project_camera(K, cam)
         truncated = bool((cam[:, 2] <= 0).any() or (uv < 0).any() or (uv[:, 0] > width).any()
                          or (uv[:, 1] > height).any())
         result[instance_id] = ObjectMasks(instance_id, visible, unoccluded, amodal, alone, truncated)

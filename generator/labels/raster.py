@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from generator.camera import project_camera
+
 NEAR_Z = 1e-4
 
 
@@ -36,9 +38,8 @@ def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, 
     if len(tri) == 0:
         return depth
     z = tri[:, :, 2]
-    scale = 1.0 if orthographic else z
-    u = K[0, 0] * tri[:, :, 0] / scale + K[0, 2] - 0.5  # pixel-centre coordinates: centre of (i, j) is (j, i)
-    v = K[1, 1] * tri[:, :, 1] / scale + K[1, 2] - 0.5
+    uv = project_camera(K, tri, orthographic) - 0.5  # pixel-centre coordinates: centre of (i, j) is (j, i)
+    u, v = uv[..., 0], uv[..., 1]
     lo_x = np.clip(np.ceil(u.min(axis=1)), x0, x1).astype(int)
     hi_x = np.clip(np.floor(u.max(axis=1)) + 1, x0, x1).astype(int)
     lo_y = np.clip(np.ceil(v.min(axis=1)), y0, y1).astype(int)
@@ -112,8 +113,7 @@ def projected_window(vertices_cam: np.ndarray, K: np.ndarray, width: int, height
     front = vertices_cam[vertices_cam[:, 2] > NEAR_Z]
     if len(front) == 0:
         return None
-    u = K[0, 0] * front[:, 0] / front[:, 2] + K[0, 2]
-    v = K[1, 1] * front[:, 1] / front[:, 2] + K[1, 2]
+    u, v = project_camera(K, front).T
     x0, x1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 1)
     y0, y1 = max(0, int(np.floor(v.min())) - 1), min(height, int(np.ceil(v.max())) + 1)
     return (y0, y1, x0, x1) if x0 < x1 and y0 < y1 else None

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from generator.camera import project_camera
 from generator.writers import layout
 from generator.writers.images import read_rgb_png, write_rgb_png
 
@@ -88,7 +89,7 @@ def _draw_superquadric(canvas: np.ndarray, part: dict, K: np.ndarray) -> None:
     for line in list(grid) + [grid[:, j] for j in range(0, segments, 4)]:
         if (line[:, 2] <= 0).any():
             continue
-        uv = (line @ K.T)[:, :2] / line[:, 2:3]
+        uv = project_camera(K, line)
         cv2.polylines(canvas, [np.round(uv).astype(np.int32)], isClosed=len(line) == segments, color=(80, 200, 255),
                       thickness=1, lineType=cv2.LINE_AA)
 
