@@ -1,6 +1,6 @@
 """Pinhole camera math (pure numpy): intrinsics, look-at poses, projection, Blender parameters.
 
-Frames follow SPEC 1: camera frame is OpenCV (x right, y down, z forward), world is Z up.
+Frames (docs/labels.md, "Frames and units"): camera frame is OpenCV (x right, y down, z forward), world is Z up.
 """
 
 from __future__ import annotations

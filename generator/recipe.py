@@ -395,7 +395,7 @@ def _spawn_offsets(boxes: list[tuple[np.ndarray, np.ndarray]], half_x: float, ha
     return offsets  # type: ignore[return-value]
 
 
-# Difficulty steering (SPEC 4): per target level, the object count range, whether a class must
+# Difficulty steering (docs/labels.md, "Difficulty"): per target level, the object count range, whether a class must
 # repeat (levels 4-5) or every class be unique (1-3), and a factor on the spawn gap (drop height).
 LEVEL_STEERING = {
     1: ((1, 2), False, 0.3),

@@ -199,7 +199,7 @@ def _torus_parts(major_radius_m: float, minor_radius_m: float) -> list[np.ndarra
     return parts
 
 
-# --- semantic keypoints (SPEC 6), in the builder's frame before re-centring --------------------
+# --- semantic keypoints (docs/labels.md, "Keypoints"), in the builder's frame before re-centring --------------------
 
 def _box_keypoints(length_m, width_m, height_m):
     hx, hy, hz = length_m / 2, width_m / 2, height_m / 2
@@ -291,7 +291,7 @@ def _rings_skeleton(axis: tuple[str, str] | None = None, extra: tuple = ()) -> C
     return skeleton
 
 
-# --- superquadric parts (SPEC 7), in the builder's frame: (eps1, eps2, (a_x, a_y, a_z), centre[, yaw]) ----
+# --- superquadric parts (docs/labels.md, "Superquadrics"), in the builder's frame: see ShapeDef ------
 # Box, can and fruit are single exact parts; bottle, mug and bowl are approximations whose fit
 # quality is reported per category.
 

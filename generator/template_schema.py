@@ -27,7 +27,7 @@ SHIPPED_DIR = TEMPLATES_DIR / "objects"
 
 
 class MaterialDistribution(BaseModel):
-    """Colour, gloss and surface pattern of a class; every instance draws its own (SPEC 1)."""
+    """Colour, gloss and surface pattern of a class; every instance draws its own."""
     model_config = ConfigDict(extra="forbid", frozen=True)
     palette: list[Vector3] = Field(min_length=1)
     color_jitter: float = Field(0.05, ge=0, le=0.5)

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Slurm job array: one binsynth shard per array task, for clusters without Ray.
 #
-#   sbatch --array=0-99 scripts/slurm_array.sbatch render_configs/metagraspnet.yaml /shared/ds 100
+#   sbatch --array=0-99 scripts/slurm_array.sbatch render_configs/ycb.yaml /mnt/cluster/ds 100
 #   # when all tasks are done:
-#   .venv/bin/python -m generator merge /shared/ds_merged /shared/ds/shard_*
+#   .venv/bin/python -m generator merge /mnt/cluster/ds_merged /mnt/cluster/ds/shard_*
 #
 # A task that dies (node failure, preemption, time limit) is safe to resubmit as is: the same
 # command resumes its shard directory, keeping finished scenes and redoing the partial one.

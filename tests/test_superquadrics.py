@@ -1,4 +1,4 @@
-"""Superquadric library and canonical labels (SPEC 7), checked against independent computations."""
+"""Superquadric library and canonical labels (docs/labels.md, "Superquadrics"), checked against independent computations."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def test_duality_keeps_eps2_below_one_and_stays_close_to_the_surface():
     label = canonical(sq)
     assert label.eps2 == pytest.approx(0.4)
     points = sq.sample_surface(800)
-    # the dual is an approximation (SPEC 7's scale factor): a few percent of the size
+    # the dual is an approximation (the duality scale factor): a few percent of the size
     assert np.median(np.abs(label.radial_distance(points))) < 0.03 * 0.04
     assert canonical(label).to_record() == label.to_record()
 

@@ -5,7 +5,7 @@ Gaussian (inliers; 3D so that it is a density per cubic metre like the uniform o
 the points' bounding box) and a uniform outlier density. The E-step gives each point its inlier
 probability; the M-step is a bounded least-squares fit (scipy) of the weighted radial distances,
 then sigma and the outlier share are re-estimated. Local minima are escaped by re-running from
-similarity candidates (SPEC 7): the dual shape, and the z axis swapped with x or y (axis
+similarity candidates (docs/labels.md, "Superquadrics"): the dual shape, and the z axis swapped with x or y (axis
 mismatch); the candidate with the highest likelihood wins.
 
 A mesh: its convex decomposition (coacd, ``generator.meshes``) splits it into parts; points

@@ -1,4 +1,4 @@
-"""Superquadrics (SPEC 7), pure numpy: inside-outside function, radial distance, volume,
+"""Superquadrics (docs/labels.md, "Superquadrics"), pure numpy: inside-outside function, radial distance, volume,
 surface meshes and near-uniform samples, and the canonical form that gives one shape one label.
 
 A superquadric is ``Superquadric(eps1, eps2, scale=(a_x, a_y, a_z), R, t)``: the shape
@@ -108,7 +108,7 @@ def _close(a: float, b: float) -> bool:
 
 
 def duality_scale_factor(eps2: float) -> float:
-    """SPEC 7: the scale factor s of the dual shape (eps2' = 2 - eps2, turned by pi/4 about z)."""
+    """The scale factor s of the dual shape (docs/labels.md, "Superquadrics") (eps2' = 2 - eps2, turned by pi/4 about z)."""
     if eps2 < 1:
         return (1 - math.sqrt(2)) * eps2 + math.sqrt(2)
     return (math.sqrt(2) / 2 - 1) * eps2 + 2 - math.sqrt(2) / 2

@@ -1,4 +1,4 @@
-"""COCO records (SPEC 9): images with camera, visible-mask annotations, categories."""
+"""COCO records (docs/labels.md, "Where the labels are stored"): images with camera, visible-mask annotations, categories."""
 
 from __future__ import annotations
 
