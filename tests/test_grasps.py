@@ -135,14 +135,15 @@ def test_jaw_candidates_on_a_box_close_on_opposite_faces_within_the_opening():
     assert np.all(g.jaw_widths + 2 * CFG.jaw_clearance_m <= CFG.jaw_max_opening_m + 1e-12)
     assert np.all(g.jaw_min_friction <= CFG.jaw_friction)
     closing = g.jaw_rotations[:, :, 1]
-    # the width is the contacts' distance along the closing axis; the contacts lie on the box
-    np.testing.assert_allclose(np.einsum("ij,ij->i", g.jaw_contacts[:, 1] - g.jaw_contacts[:, 0], closing),
-                               g.jaw_widths, atol=1e-9)
+    # the width is the extreme points' distance along the closing axis, and the contacts lie in the
+    # finger pads' patches at those extremes; all of them on the box
+    along = np.einsum("ij,ij->i", g.jaw_contacts[:, 1] - g.jaw_contacts[:, 0], closing)
+    assert np.all(along <= g.jaw_widths + 1e-9) and np.all(along >= g.jaw_widths - 2 * candidates.CONTACT_PATCH_M)
     half = np.array([0.02, 0.03, 0.1])
     assert np.allclose(np.max(np.abs(g.jaw_contacts) / half, axis=2), 1.0, atol=1e-9)
     assert np.all(np.abs(closing[:, 2]) < np.sin(np.arctan(CFG.jaw_friction)) + 1e-9)  # never across the 20 cm
     for R in g.jaw_rotations:
-        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-8)  # stored to 9 decimals
         assert np.linalg.det(R) == pytest.approx(1.0)
 
 

@@ -16,6 +16,7 @@ from generator.grasps import models
 
 MODEL_VERSION = 1  # part of the cache key: bump when sampling or the models change
 CLOUD_SAMPLES = 2000  # surface points where the jaw's contacts are looked for
+CONTACT_PATCH_M = 0.001  # a finger pad's contact: the surface within this of its plane
 DIGITS = 9  # candidates are rounded once, so cached and fresh ones are the same numbers
 
 
@@ -143,10 +144,14 @@ def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -
     sweep = across & (np.abs(x - depth[:, None]) <= s.jaw_finger_length_m / 2)
     window = s.jaw_max_opening_m / 2 - s.jaw_clearance_m  # the widest the open jaw takes in
     inside = sweep & (np.abs(y) <= window)
-    lo = np.where(inside, y, np.inf).argmin(axis=1)
-    hi = np.where(inside, y, -np.inf).argmax(axis=1)
     rows = np.arange(len(start))
-    y_lo, y_hi = y[rows, lo], y[rows, hi]
+    y_lo = np.where(inside, y, np.inf).min(axis=1)
+    y_hi = np.where(inside, y, -np.inf).max(axis=1)
+    # A finger pad touches the patch within CONTACT_PATCH_M of its plane; the best-aligned normal
+    # there decides (a single sample on a rounded rim would be tilted by where it happens to lie).
+    facing = cloud_normals @ closing.T  # (P, G): n . d
+    lo = np.where(inside & (y <= y_lo[:, None] + CONTACT_PATCH_M), -facing.T, -np.inf).argmax(axis=1)
+    hi = np.where(inside & (y >= y_hi[:, None] - CONTACT_PATCH_M), facing.T, -np.inf).argmax(axis=1)
     width = y_hi - y_lo
     # material right beyond a contact, where a finger and its clearance would be: it cannot close there
     finger = s.jaw_clearance_m + s.jaw_finger_thickness_m
