@@ -261,3 +261,48 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
     T_cam_from_world = np.array(coco["images"][0]["camera"]["T_cam_from_world"])
     assert np.allclose(np.linalg.inv(T_cam_from_world), template.cameras[0], atol=1e-6)
     assert coco["annotations"]  # the objects are seen from the rig camera
+
+
+def test_an_authored_table_collides_and_authored_lights_replace_binsynths(addon, tmp_path):
+    """A tagged table inside the tray, as a shelf, holds the dropped objects at its height (the
+    tray's floor lies 5 cm lower); with a tagged light the scene keeps its own lights and world."""
+    module, config = addon
+    from generator import shapes
+    from generator.blender import backend
+    from generator.config import validate
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    tray = shapes.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 0.0, 0.02)
+    mesh = bpy.data.meshes.new("my_tray")
+    mesh.from_pydata(tray.vertices.tolist(), [], tray.faces.tolist())
+    tray_obj = bpy.data.objects.new("my_tray", mesh)
+    bpy.context.scene.collection.objects.link(tray_obj)
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.05))
+    shelf = bpy.context.active_object
+    shelf.scale = (0.3, 0.25, 0.02)  # top at z = 0.06
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.1))
+    spawn = bpy.context.active_object
+    spawn.scale = (0.2, 0.16, 0.04)
+    lamp = bpy.data.objects.new("my_lamp", bpy.data.lights.new("my_lamp", type="POINT"))
+    lamp.location = (0.0, 0.0, 1.0)
+    bpy.context.scene.collection.objects.link(lamp)
+    for obj, role in ((tray_obj, "bin"), (shelf, "table"), (spawn, "spawn_volume"), (lamp, "light")):
+        for o in bpy.context.scene.objects:
+            o.select_set(o is obj)
+        assert bpy.ops.binsynth.tag_selected(role=role) == {"FINISHED"}
+    blend = tmp_path / "shelf_cell.blend"
+    assert bpy.ops.binsynth.save_template(filepath=str(blend)) == {"FINISHED"}
+
+    headless = validate({**TINY_CONFIG, "objects": {"count": [3, 3], "classes": {"box": 1}},
+                         "bin": {"template_blend": str(blend)}}, "template run")
+    library = resolve(headless)
+    recipe = sample_scene_recipe(headless, library, 0)
+    scene, physics, _ = backend.build_and_drop(recipe, headless, library)
+    assert len(physics.poses) == 3, physics.removed
+    for instance in recipe.objects:
+        placed = library.mesh(instance.template, instance.dimensions)
+        placed.apply_transform(physics.poses[instance.instance_id])
+        assert placed.vertices[:, 2].min() > 0.06 - 0.003  # on the shelf, not the tray's floor at 0.008
+    lights = sorted(o.name for o in scene.objects if o.type == "LIGHT")
+    assert lights == ["my_lamp"]  # no binsynth area lights were added

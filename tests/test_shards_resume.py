@@ -63,6 +63,11 @@ def test_shards_are_independent_of_the_shard_count_and_merge_to_the_single_run(t
     assert "merged 3 scenes from 3 shards" in result.stdout
     assert (merged / "annotations.json").read_bytes() == (single_run / "annotations.json").read_bytes()
     assert cli("validate", merged).returncode == 0
+    # the merged scenes are hard links of the shards' files (same disk): no copy of the images
+    for index, shard in enumerate(shards):
+        for path in (shard / "scenes" / f"{index:06d}").iterdir():
+            linked = merged / "scenes" / f"{index:06d}" / path.name
+            assert os.stat(linked).st_ino == os.stat(path).st_ino and os.stat(path).st_nlink >= 2, path
 
     # refusals: a shard listed twice (duplicate scenes), a shard of another config
     again = cli("merge", tmp_path / "dup", shards[0], shards[0], check=False)
