@@ -2,8 +2,9 @@
 
 Every field has a default and a description; ``binsynth config-docs`` prints them. Validation
 errors are raised as :class:`ConfigError` with one line naming the file, key path and problem.
-This is a pure schema: the files a config points at (templates, meshes, an authored scene) are
-read by ``generator.library.resolve``, right after the config.
+This is a schema: the files a config points at (templates, meshes, an authored scene) are read by
+``generator.library.resolve``, right after the config; only a camera calibration file is read here,
+because it fills in the camera fields that the saved config then records.
 """
 
 from __future__ import annotations
