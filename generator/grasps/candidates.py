@@ -104,11 +104,6 @@ def _first_solid(mesh: trimesh.Trimesh, points: np.ndarray, directions: np.ndarr
     return rows, at[:, 0], at[:, 1]
 
 
-def _surface_cloud(mesh: trimesh.Trimesh, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Dense area-uniform surface points with their faces' outward normals."""
-    return _surface_samples(mesh, CLOUD_SAMPLES, rng)
-
-
 def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
     """Closing axes from antipodal lines through the object (their first solid segment), then for
     each approach the jaw placed with its fingertips jaw_depth_m past the object's nearest point
@@ -134,7 +129,7 @@ def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -
         np.sin(angles)[:, None] * np.repeat(v, s.jaw_approaches, axis=0)
     third = np.cross(approach, closing)
     start = np.repeat((c1 + c2) / 2, s.jaw_approaches, axis=0)
-    cloud, cloud_normals = _surface_cloud(mesh, rng)
+    cloud, cloud_normals = _surface_samples(mesh, CLOUD_SAMPLES, rng)
     # (G, P) coordinates of every cloud point in every grasp's frame, by matrix products
     x, y, z = ((cloud @ axis.T).T - np.sum(start * axis, axis=1)[:, None] for axis in (approach, closing, third))
     across = np.abs(z) <= s.jaw_finger_width_m / 2
@@ -145,8 +140,9 @@ def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -
     window = s.jaw_max_opening_m / 2 - s.jaw_clearance_m  # the widest the open jaw takes in
     inside = sweep & (np.abs(y) <= window)
     rows = np.arange(len(start))
-    y_lo = np.where(inside, y, np.inf).min(axis=1)
-    y_hi = np.where(inside, y, -np.inf).max(axis=1)
+    touched = inside.any(axis=1)  # the others get width 0 and are dropped
+    y_lo = np.where(touched, np.where(inside, y, np.inf).min(axis=1), 0.0)
+    y_hi = np.where(touched, np.where(inside, y, -np.inf).max(axis=1), 0.0)
     # A finger pad touches the patch within CONTACT_PATCH_M of its plane; the best-aligned normal
     # there decides (a single sample on a rounded rim would be tilted by where it happens to lie).
     facing = cloud_normals @ closing.T  # (P, G): n . d
@@ -159,7 +155,7 @@ def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -
                         | ((y < y_lo[:, None]) & (y >= y_lo[:, None] - finger)))).any(axis=1)
     mu = models.antipodal_min_friction(cloud[lo], cloud_normals[lo], cloud[hi], cloud_normals[hi]) \
         if len(rows) else np.zeros(0)
-    keep = (inside.any(axis=1) & ~blocked & (width > 0) & (mu <= s.jaw_friction) & (width >= s.jaw_min_opening_m)
+    keep = (touched & ~blocked & (width > 0) & (mu <= s.jaw_friction) & (width >= s.jaw_min_opening_m)
             & (width + 2 * s.jaw_clearance_m <= s.jaw_max_opening_m))
     centres = start + approach * depth[:, None] + closing * ((y_hi + y_lo) / 2)[:, None]
     rotations = np.stack([approach, closing, third], axis=-1)
