@@ -101,14 +101,13 @@ def test_side_pick_needs_friction_against_the_shear():
 
 def test_cylinder_diametral_pair_is_antipodal_and_an_off_axis_pair_needs_more_friction():
     R = 0.03
-    diametral = models.antipodal_min_friction(np.array([[-R, 0, 0]]), np.array([[-1.0, 0, 0]]),
-                                              np.array([[R, 0, 0]]), np.array([[1.0, 0, 0]]))
+    diametral = models.antipodal_min_friction(np.array([[1.0, 0, 0]]), np.array([[-1.0, 0, 0]]), np.array([[1.0, 0, 0]]))
     assert diametral[0] == pytest.approx(0.0, abs=1e-12)
     assert models.jaw_score(diametral, 1e-3)[0] > 0  # force closure at any mu > 0
     for e in (0.005, 0.015, 0.025):
         x = math.sqrt(R ** 2 - e ** 2)
         c1, c2 = np.array([[-x, e, 0.0]]), np.array([[x, e, 0.0]])
-        mu = models.antipodal_min_friction(c1, c1 / R, c2, c2 / R)[0]
+        mu = models.antipodal_min_friction(c2 - c1, c1 / R, c2 / R)[0]  # squeezed along the chord
         assert mu == pytest.approx(e / x, rel=1e-9)  # tan of the angle between chord and normal
         assert models.jaw_score(np.array([mu]), mu * 0.99)[0] == 0  # below it: no force closure
 
@@ -123,7 +122,7 @@ def test_chords_cast_through_a_cylinder_mesh_match_the_closed_form():
     rows, c1, c2 = candidates._first_solid(can, points, np.tile([1.0, 0.0, 0.0], (len(e), 1)))
     assert list(rows) == [0, 1, 2, 3]
     normals = lambda c: np.column_stack([c[:, 0], c[:, 1], np.zeros(len(c))]) / R  # noqa: E731
-    mu = models.antipodal_min_friction(c1, normals(c1), c2, normals(c2))
+    mu = models.antipodal_min_friction(c2 - c1, normals(c1), normals(c2))
     np.testing.assert_allclose(np.linalg.norm(c2 - c1, axis=1), 2 * np.sqrt(R ** 2 - e ** 2), atol=1e-5)
     np.testing.assert_allclose(mu, e / np.sqrt(R ** 2 - e ** 2), atol=1e-3)
 
@@ -262,6 +261,38 @@ def test_rectangle_iou_and_angles_against_hand_computed_overlaps():
     assert rectangle_iou([0, 0, 0, 2, 2], [0, 0, 45, 2, 2]) == pytest.approx(octagon / (8 - octagon))
     assert angle_difference(85.0, -85.0) == pytest.approx(10.0)
     assert angle_difference(0.0, 180.0) == pytest.approx(0.0)
+
+
+def test_evaluator_assigns_predictions_to_layers_and_difficulties(tmp_path):
+    """A hand-built view: object 1 (layer 0) on the left half, object 2 (layer 1) on the right;
+    one kept suction grasp on each, at depth 1 m with f = 100 px, so the 1 cm cup is 1 px."""
+    from pycocotools import mask as mask_utils
+
+    h, w = 20, 40
+    masks = [np.zeros((h, w), np.uint8, order="F") for _ in range(2)]
+    masks[0][:, :20], masks[1][:, 20:] = 1, 1
+    anns = [{"id": 1000 + i, "image_id": 1, "instance_id": i + 1, "layer": i,
+             "segmentation": {**mask_utils.encode(m), "counts": mask_utils.encode(m)["counts"].decode()}}
+            for i, m in enumerate(masks)]
+    image = {"id": 1, "file_name": "scenes/000000/rgb_000.png", "view_id": 0, "difficulty": 3,
+             "camera": {"K": [[100.0, 0, 20], [0, 100.0, 10], [0, 0, 1]]}}
+    (tmp_path / "scenes/000000").mkdir(parents=True)
+    view = {"objects": [{"annotation_id": 1000, "instance_id": 1, "parallel_jaw": [],
+                         "suction": [{"pixel": [10.0, 10.0], "depth": 1.0, "score": 0.8}]},
+                        {"annotation_id": 1001, "instance_id": 2, "parallel_jaw": [],
+                         "suction": [{"pixel": [30.0, 10.0], "depth": 1.0, "score": 0.3}]}]}
+    (tmp_path / "scenes/000000/grasps_000.json").write_text(json.dumps(view), encoding="utf-8")
+    coco = {"images": [image], "annotations": anns}
+    preds = [{"image_id": 1, "type": "suction", "pixel": [10.6, 10.6], "score": 0.9},  # 0.85 px: hit, layer 0
+             {"image_id": 1, "type": "suction", "pixel": [11.5, 10.0], "score": 0.5},  # 1.5 px: miss, layer 0
+             {"image_id": 1, "type": "suction", "pixel": [30.0, 10.0], "score": 0.7}]  # on a grasp below tau
+    result = evaluate_grasps(tmp_path, coco, preds, tau=0.5, radius=0.01)["suction"]
+    assert result["success_rate"] == pytest.approx(1 / 3, abs=1e-6)
+    assert result["top1_success_rate"] == 1.0  # the best-scored prediction hit
+    assert result["per_layer"] == {"0": 0.5, "1": 0.0, "2": -1.0, "3": -1.0, "background": -1.0}
+    assert result["per_difficulty"]["3"] == pytest.approx(1 / 3, abs=1e-6) and result["per_difficulty"]["1"] == -1.0
+    low_tau = evaluate_grasps(tmp_path, coco, preds, tau=0.2, radius=0.01)["suction"]
+    assert low_tau["per_layer"]["1"] == 1.0
 
 
 def test_bad_grasp_config_is_one_line_naming_the_key():

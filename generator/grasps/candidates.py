@@ -107,10 +107,10 @@ def _first_solid(mesh: trimesh.Trimesh, points: np.ndarray, directions: np.ndarr
 def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
     """Closing axes from antipodal lines through the object (their first solid segment), then for
     each approach the jaw placed with its fingertips jaw_depth_m past the object's nearest point
-    under the open jaw, and closed: the contacts are the surface points with the smallest and
-    largest closing coordinate inside the fingers' sweep (their length along the approach, their
-    width across, the opening), so the pair is scored where the fingers touch. The gripper
-    origin is the middle between the finger pads."""
+    under the open jaw, and closed: the fingers stop at the smallest and largest closing
+    coordinate of the surface inside their sweep (their length along the approach, their width
+    across, the opening), so the pair is scored where the fingers touch. The gripper origin is
+    the middle between the finger pads."""
     points, normals = _surface_samples(mesh, s.jaw_pairs, rng)
     # Closing axes inside the friction cone around the inward normal (antipodal sampling), half
     # of them along the normal itself: on flat faces only those meet the opposite face squarely.
@@ -139,7 +139,6 @@ def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -
     sweep = across & (np.abs(x - depth[:, None]) <= s.jaw_finger_length_m / 2)
     window = s.jaw_max_opening_m / 2 - s.jaw_clearance_m  # the widest the open jaw takes in
     inside = sweep & (np.abs(y) <= window)
-    rows = np.arange(len(start))
     touched = inside.any(axis=1)  # the others get width 0 and are dropped
     y_lo = np.where(touched, np.where(inside, y, np.inf).min(axis=1), 0.0)
     y_hi = np.where(touched, np.where(inside, y, -np.inf).max(axis=1), 0.0)
@@ -153,8 +152,7 @@ def _jaw(mesh: trimesh.Trimesh, s: SamplingSettings, rng: np.random.Generator) -
     finger = s.jaw_clearance_m + s.jaw_finger_thickness_m
     blocked = (sweep & (((y > y_hi[:, None]) & (y <= y_hi[:, None] + finger))
                         | ((y < y_lo[:, None]) & (y >= y_lo[:, None] - finger)))).any(axis=1)
-    mu = models.antipodal_min_friction(cloud[lo], cloud_normals[lo], cloud[hi], cloud_normals[hi]) \
-        if len(rows) else np.zeros(0)
+    mu = models.antipodal_min_friction(closing, cloud_normals[lo], cloud_normals[hi])
     keep = (touched & ~blocked & (width > 0) & (mu <= s.jaw_friction) & (width >= s.jaw_min_opening_m)
             & (width + 2 * s.jaw_clearance_m <= s.jaw_max_opening_m))
     centres = start + approach * depth[:, None] + closing * ((y_hi + y_lo) / 2)[:, None]

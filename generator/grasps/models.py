@@ -110,12 +110,13 @@ def suction_score(required_force: np.ndarray, vacuum_force: float) -> np.ndarray
     return np.clip(1.0 - required_force / vacuum_force, 0.0, 1.0)
 
 
-def antipodal_min_friction(c1: np.ndarray, n1: np.ndarray, c2: np.ndarray, n2: np.ndarray) -> np.ndarray:
-    """Smallest mu for which the closing line c1 -> c2 lies inside both friction cones: tan of the
-    larger angle between the line and an inward normal (outward normals n1, n2 given; finger 1
-    pushes along +d at c1, finger 2 along -d at c2). Infinite when a finger would push outwards."""
-    d = c2 - c1
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)  # coincident contacts: no direction, inf below
+def antipodal_min_friction(closing: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
+    """Smallest mu for which the jaw's squeeze along the closing axis d lies inside both friction
+    cones: tan of the larger angle between d and an inward normal (outward normals n1 at the
+    contact finger 1 pushes along +d, n2 at the one finger 2 pushes along -d). With the contacts
+    on one line along d this is the classic antipodal condition. Infinite when a finger would
+    push outwards."""
+    d = closing / np.maximum(np.linalg.norm(closing, axis=1, keepdims=True), 1e-12)
     cosine = np.minimum(np.einsum("ij,ij->i", d, -n1), np.einsum("ij,ij->i", d, n2))
     angle = np.arccos(np.clip(cosine, -1.0, 1.0))
     return np.where(angle < np.pi / 2 - 1e-9, np.tan(np.minimum(angle, np.pi / 2 - 1e-9)), np.inf)
