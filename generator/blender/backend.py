@@ -134,7 +134,6 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
     unsettled pile is never returned. With ``physics.freeze_settled_waves`` only the wave just
     dropped and the one below it move; older waves are passive colliders.
     """
-    cfg = config.physics
     objects = built.objects
     start = time.perf_counter()
     # Bullet's BOX is centred on the origin: right for the procedural table, not for an authored one.
