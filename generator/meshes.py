@@ -54,7 +54,7 @@ class Appearance:
     source: str
     corner_uvs: np.ndarray | None = None  # (F, 3, 2), v up (OpenGL and Blender convention)
     corner_colors: np.ndarray | None = None  # (F, 3, 4) sRGB-encoded 0-1, as PLY stores them
-    base_color: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # linear RGBA
+    base_color: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # linear RGBA (times the texture)
     base_color_texture: np.ndarray | None = None
     metallic: float | None = None  # None: the template's material decides
     roughness: float | None = None
@@ -84,10 +84,6 @@ def appearance(mesh: trimesh.Trimesh) -> Appearance | None:
 
 def _pixels(image) -> np.ndarray | None:
     return None if image is None else np.ascontiguousarray(np.asarray(image.convert("RGBA"), np.uint8))
-
-
-def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def _mtl_maps(obj_path: Path) -> dict[str, np.ndarray]:
@@ -132,7 +128,7 @@ def _appearance(path: Path, loaded: trimesh.Trimesh) -> Appearance | None:
         factor = factor / 255.0 if factor.max() > 1.0 else factor
         emissive = material.emissiveFactor if material.emissiveFactor is not None else (0.0, 0.0, 0.0)
         return Appearance(
-            str(path), uvs, base_color=(*_srgb_to_linear(factor[:3]).tolist(), float(factor[3])),
+            str(path), uvs, base_color=(*factor[:3].tolist(), float(factor[3])),  # glTF factors are linear
             base_color_texture=_pixels(material.baseColorTexture),
             metallic=None if material.metallicFactor is None else float(material.metallicFactor),
             roughness=None if material.roughnessFactor is None else float(material.roughnessFactor),
@@ -149,7 +145,8 @@ def _appearance(path: Path, loaded: trimesh.Trimesh) -> Appearance | None:
     texture = _pixels(getattr(material, "image", None))
     maps = _mtl_maps(path) if path.suffix.lower() == ".obj" else {}
     return Appearance(str(path), uvs,
-                      base_color=(1.0, 1.0, 1.0, 1.0) if texture is not None else (*_srgb_to_linear(diffuse).tolist(), 1.0),
+                      # Kd taken as linear, as Blender's own OBJ importer does
+                      base_color=(1.0, 1.0, 1.0, 1.0) if texture is not None else (*diffuse.tolist(), 1.0),
                       base_color_texture=texture, roughness=round(roughness, 6),
                       normal_texture=maps.get("normal"), bump_texture=maps.get("bump"))
 

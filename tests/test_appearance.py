@@ -168,6 +168,7 @@ def write_textured_box(folder: Path, kind: str) -> Path:
         maps = {k: Image.new("RGB", (8, 8), v) for k, v in flat.items()}
         material = (trimesh.visual.material.SimpleMaterial(image=_band_texture()) if kind == "obj" else
                     trimesh.visual.material.PBRMaterial(baseColorTexture=_band_texture(), metallicFactor=0.0,
+                                                        baseColorFactor=[230, 230, 230, 255],  # texture x factor
                                                         roughnessFactor=1.0, normalTexture=maps["normal"],
                                                         metallicRoughnessTexture=maps["rough"]))
         mesh.visual = trimesh.visual.TextureVisuals(uv=uvs, material=material)
