@@ -162,12 +162,13 @@ def test_objects_rest_inside_the_bin_without_floating_or_interpenetrating(any_da
             samples = np.vstack([vertices, mesh.sample(500, seed=instance_id)])
             near = [m for i, m in meshes.items() if i != instance_id
                     and np.all(m.bounds[0] < mesh.bounds[1] + 0.01) and np.all(mesh.bounds[0] < m.bounds[1] + 0.01)]
-            supports = [container] + near
+            # signed distances (> 0 inside) of this object's points to each body it may touch, computed once
+            distances = [trimesh.proximity.signed_distance(other, samples) for other in [container] + near]
             # no interpenetration: no point of this object lies more than 3 mm inside another body
-            depth_inside = max(float(trimesh.proximity.signed_distance(other, samples).max()) for other in supports)
+            depth_inside = max(float(d.max()) for d in distances)
             assert depth_inside < 0.003, (scene["scene_id"], instance_id, depth_inside)
             # no floating: something touches it (within 2 mm) — the bin or another object
-            gap = min(float(np.abs(trimesh.proximity.signed_distance(other, samples)).min()) for other in supports)
+            gap = min(float(np.abs(d).min()) for d in distances)
             assert gap < 0.002, (scene["scene_id"], instance_id, gap)
 
 
