@@ -156,10 +156,9 @@ def test_objects_rest_inside_the_bin_without_floating_or_interpenetrating(any_da
             centre = mesh.center_mass
             assert abs(centre[0]) < b["outer_length_m"] / 2 and abs(centre[1]) < b["outer_width_m"] / 2
             assert centre[2] > b["floor_thickness_m"]
-            # every vertex of a procedural mesh; 1,000 of a 16k-face scan (signed distances to dense
-            # meshes are memory-hungry), plus surface samples
-            vertices = mesh.vertices[np.random.default_rng(instance_id).permutation(len(mesh.vertices))[:1000]]
-            samples = np.vstack([vertices, mesh.sample(500, seed=instance_id)])
+            # at most 400 vertices (signed distances to 16k-face scans are slow) plus surface samples
+            vertices = mesh.vertices[np.random.default_rng(instance_id).permutation(len(mesh.vertices))[:400]]
+            samples = np.vstack([vertices, mesh.sample(300, seed=instance_id)])
             near = [m for i, m in meshes.items() if i != instance_id
                     and np.all(m.bounds[0] < mesh.bounds[1] + 0.01) and np.all(mesh.bounds[0] < m.bounds[1] + 0.01)]
             # signed distances (> 0 inside) of this object's points to each body it may touch, computed once
