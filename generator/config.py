@@ -339,7 +339,6 @@ class RenderConfig(Section):
                                                      "(noise, stripes, checker, cells, waves) on the bin and the table")
 
 
-
 class LabelsConfig(Section):
     relation_min_pixels: int = Field(20, ge=1, description="pixels of U_b seen as a needed for the edge a -> b")
     fragment_min_pixels: int = Field(20, ge=1, description="a visible piece counts as a fragment from this size")

@@ -212,7 +212,6 @@ class AreaLight:
     target: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where it points
 
 
-
 @dataclass(frozen=True)
 class Lighting:
     area_lights: list[AreaLight]
@@ -266,7 +265,6 @@ def sample_lighting(config: Config, studio: Lighting, bin_params: BinParams, rng
         sky = ("courtyard", "city", "forest")[int(rng.integers(3))]
         return Lighting([window], hdri_strength=_r(rng.uniform(0.2, 0.6)), **{**world, "hdri": sky})
     return Lighting([], hdri_strength=_r(rng.uniform(0.6, 1.5)), **world)  # "hdri": the bundled worlds alone
-
 
 
 @dataclass(frozen=True)
@@ -563,7 +561,6 @@ def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> Scen
                for o in objects]
     bin_params = replace(bin_params, **sample_surfaces(config, table_color, appearance))
     lighting = sample_lighting(config, lighting, bin_params, appearance)
-
 
     template = bin_params.template()
     if template is not None and template.cameras:  # the authored camera rig replaces the sampled viewpoints
