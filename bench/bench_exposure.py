@@ -24,6 +24,8 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 import yaml  # noqa: E402
 
+from bench_output import emit  # noqa: E402
+
 from generator.config import apply_overrides, validate  # noqa: E402
 
 SETTINGS = {
@@ -102,11 +104,7 @@ def main() -> None:
                 figures["seconds"] = round(time.perf_counter() - start, 1)
                 result[f"{case}/{name}"] = figures
                 print(json.dumps({f"{case}/{name}": figures}), file=sys.stderr, flush=True)
-    text = json.dumps(result)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n", encoding="utf-8")
+    emit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,8 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from bench_output import emit  # noqa: E402
+
 from generator.config import validate  # noqa: E402
 
 BENCH_CONFIG = {
@@ -166,11 +168,7 @@ def main() -> None:
         result["sweep"] = curve
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
 
-    line = json.dumps(result, sort_keys=True)
-    print(line)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(line + "\n", encoding="utf-8")
+    emit(result, args.out, sort_keys=True)
 
 
 if __name__ == "__main__":

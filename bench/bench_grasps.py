@@ -13,12 +13,13 @@ cache): that is the cost of the scene part alone. Prints one JSON line.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from bench_output import emit
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -76,11 +77,7 @@ def main() -> None:
     result = {"bench": "grasps", "preset": "default", "views_per_scene": per_view, "scenes": scenes,
               "mean_share_of_render": round(sum(s["share_of_render"] for s in scenes) / len(scenes), 4),
               "mean_share_of_render_cached": round(sum(s["share_of_render_cached"] for s in scenes) / len(scenes), 4)}
-    line = json.dumps(result)
-    print(line)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(line + "\n", encoding="utf-8")
+    emit(result, args.out)
 
 
 if __name__ == "__main__":

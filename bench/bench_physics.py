@@ -32,6 +32,8 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from bench_output import emit  # noqa: E402
+
 from generator.config import validate  # noqa: E402
 
 CURVE = (10, 20, 40, 80, 120)
@@ -173,11 +175,7 @@ def main() -> None:
     if args.presets:
         result["presets"] = presets(2)
     result["bench_s"] = round(time.perf_counter() - started, 1)
-    line = json.dumps(result, sort_keys=True)
-    print(line)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(line + "\n")
+    emit(result, args.out, sort_keys=True)
 
 
 if __name__ == "__main__":
