@@ -258,9 +258,13 @@ class PhysicsConfig(Section):
     redrops: int = Field(2, ge=0, le=20, description="times a wave that has not settled within max_frames is dropped "
                                                      "again from new spawn poses (seeded); a scene whose wave "
                                                      "still does not settle is skipped, never rendered")
-    settle_frames: int = Field(8, ge=1, description="consecutive calm frames needed to call a wave settled")
-    settle_linear_speed: float = Field(0.02, gt=0, description="calm means every object is slower than this (m/s)")
-    settle_angular_speed: float = Field(0.3, gt=0, description="... and turns slower than this (rad/s)")
+    settle_frames: int = Field(8, ge=1, description="frames over which every body must stay calm to call a wave "
+                                                     "settled")
+    settle_linear_speed: float = Field(0.02, gt=0, description="calm: over those frames no body strays from where it "
+                                                               "was further than moving at this speed would take it "
+                                                               "(m/s)")
+    settle_angular_speed: float = Field(0.3, gt=0, description="... nor turns further than turning at this speed "
+                                                               "(rad/s)")
     collision_margin_m: float = Field(0.0005, ge=0, le=0.01, description="Bullet collision margin")
     friction: float = Field(0.6, ge=0, le=10, description="friction of objects and bin")
     restitution: float = Field(0.1, ge=0, le=1, description="bounciness of objects and bin")

@@ -242,3 +242,34 @@ def _check_image(root: Path, image: dict, annotations: list[dict]) -> list[str]:
     if sorted(image.get("annotation_ids", [])) != sorted(a["id"] for a in annotations):
         problems.append(f"{label}: annotation_ids differ from its annotations")
     return problems
+
+
+def placements(record: dict) -> list[tuple[str, dict, np.ndarray]]:
+    """(template, dimensions, T_world_from_object) of a scene record's kept objects."""
+    dimensions = {o["instance_id"]: o["dimensions"] for o in record["recipe"]["objects"]}
+    return [(o["template"], dimensions[o["instance_id"]], np.asarray(o["T_world_from_object"], dtype=float))
+            for o in record["objects"]]
+
+
+def posed_meshes(placed: list[tuple[str, dict, np.ndarray]], library) -> list:
+    """The objects' meshes posed in the world frame, as rendered."""
+    meshes = []
+    for template, dimensions, pose in placed:
+        mesh = library.mesh(template, dimensions)
+        mesh.apply_transform(pose)
+        meshes.append(mesh)
+    return meshes
+
+
+def deepest_penetration(meshes: list) -> tuple[float, int, int]:
+    """(depth in m, i, j): the deepest vertex of mesh i inside mesh j, over every pair whose bounding
+    boxes overlap (0, -1, -1 when none do). Measured on the meshes, not on the collision shapes
+    Bullet used, so a pile that looks interpenetrated in a render shows here."""
+    deepest = (0.0, -1, -1)
+    for i, a in enumerate(meshes):
+        for j, other in enumerate(meshes):
+            if i != j and (a.bounds[0] < other.bounds[1]).all() and (other.bounds[0] < a.bounds[1]).all():
+                depth = float(other.nearest.signed_distance(a.vertices).max())  # > 0 inside ``other``
+                if depth > deepest[0]:
+                    deepest = (depth, i, j)
+    return deepest

@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from generator.config import validate
+from generator.datasets import deepest_penetration, placements, posed_meshes
 from generator.library import resolve
 from generator.records import SceneSkippedWarning
 from generator.shapes import bin_mesh
@@ -59,18 +60,8 @@ def check_pile(scene: dict, library) -> None:
     assert (below[:, 2] < b["height_m"] - 0.001).all()
     assert (centres[:, 2] < b["height_m"]).all(), "the pile grew over the rim"
     # no two objects interpenetrate: no object's vertices lie deep inside another's mesh
-    dimensions = {o["instance_id"]: o["dimensions"] for o in scene["recipe"]["objects"]}
-    meshes = []
-    for placed in scene["objects"]:
-        mesh = library.mesh(placed["template"], dimensions[placed["instance_id"]])
-        mesh.apply_transform(np.array(placed["T_world_from_object"]))
-        meshes.append(mesh)
-    for i, a in enumerate(meshes):
-        for j, other in enumerate(meshes):
-            if i != j and (a.bounds[0] < other.bounds[1]).all() and (other.bounds[0] < a.bounds[1]).all():
-                depth = other.nearest.signed_distance(a.vertices)  # > 0 inside ``other``
-                assert depth.max() < 0.006, (scene["objects"][i]["instance_id"], scene["objects"][j]["instance_id"],
-                                             depth.max())
+    depth, i, j = deepest_penetration(posed_meshes(placements(scene), library))
+    assert depth < 0.006, (scene["objects"][i]["instance_id"], scene["objects"][j]["instance_id"], depth)
 
 
 def test_a_fill_of_0_4_is_dropped_in_waves_and_settles_with_under_1_percent_removed(tmp_path):
@@ -160,9 +151,9 @@ HOMOGENEOUS = {
     "camera": {"width": 96, "height": 72, "elevation_deg": [85, 90], "distance_m": [0.55, 0.6]},
     "bin": {"outer_length_m": 0.32, "outer_width_m": 0.22, "height_m": 0.15, "corner_radius_m": 0.015},
     "objects": {"fill": 0.4, "classes": {"bracket": 1}},
-    # 150 frames are too few for one of this pile's waves: it is dropped again from seeded spawn
-    # poses and then settles, so the cross-process check below covers re-drops too
-    "physics": {"max_frames": 150},
+    # 95 frames are too few for two of this pile's waves (the first takes 99): each is dropped again
+    # from seeded spawn poses and then settles, so the cross-process check below covers re-drops too
+    "physics": {"max_frames": 95},
     "render": RENDER,
 }
 
@@ -192,3 +183,30 @@ def test_a_homogeneous_bin_of_60_brackets_settles_with_redrops_is_labelled_and_d
     assert result.returncode == 0, result.stderr
     for name in ("annotations.json", "scenes/000000/scene.json", "scenes/000000/instance_000.png"):
         assert (tmp_path / "cli" / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_calm_tolerates_jitter_in_place_but_not_drift_or_a_bounce():
+    from scipy.spatial.transform import Rotation
+
+    from generator.blender.physics import _calm
+
+    physics = validate({}, "calm test").physics  # 0.02 m/s and 0.3 rad/s over 8 frames at 60 fps
+    frames = physics.settle_frames + 1
+    rng = np.random.default_rng(0)
+
+    def poses(positions: np.ndarray, rotvecs: np.ndarray) -> np.ndarray:
+        T = np.tile(np.eye(4), (len(positions), 1, 1))
+        T[:, :3, :3] = Rotation.from_rotvec(rotvecs).as_matrix()
+        T[:, :3, 3] = positions
+        return T
+
+    # chatter 0.4 mm and 0.4 degrees about one pose: up to 48 mm/s and 0.84 rad/s frame to frame, over both calm speeds
+    jitter = poses(rng.choice([-1, 1], (frames, 3)) * 0.0004 / np.sqrt(3),
+                   rng.choice([-1, 1], (frames, 3)) * np.radians(0.4) / np.sqrt(3))
+    t = np.arange(frames) / physics.fps
+    drift = poses(np.outer(t, [0.025, 0, 0]), np.zeros((frames, 3)))  # sliding at 25 mm/s
+    turn = poses(np.zeros((frames, 3)), np.outer(t, [0, 0, 0.35]))  # turning at 0.35 rad/s
+    # up 4 mm and back down within the window: ends where it began, yet was not at rest
+    bounce = poses(np.outer(np.sin(np.pi * t / t[-1]), [0, 0, 0.004]), np.zeros((frames, 3)))
+    window = np.stack([jitter, drift, turn, bounce], axis=1)  # (frames, bodies, 4, 4)
+    assert _calm(window, physics).tolist() == [True, False, False, False]

@@ -318,13 +318,15 @@ def cv2_dilate(mask: np.ndarray) -> np.ndarray:
 
 def test_rasteriser_depth_matches_the_render_on_visible_pixels(any_dataset):
     """The label rasteriser (A, U, edge depths) against Cycles: on an object's visible pixels its
-    own raster covers the pixel and has the rendered depth (no pixel offset); Cycles' first
-    sample is jittered inside the pixel, so a rare silhouette pixel is missed at the centre."""
+    own raster covers the pixel and has the rendered depth (no pixel offset). Cycles' first sample
+    is jittered inside the pixel, so a rare silhouette pixel is missed at the centre, and where the
+    object's own surface jumps in depth within a pixel (a mug's rim before its inside) the sample
+    can land on the far side: those pixels are compared only for coverage."""
     from generator.labels.raster import mesh_depth_in_camera
 
     coco = read_json(any_dataset / "annotations.json")
     scenes = {s["scene_id"]: s for s in scene_records(any_dataset)}
-    visible_total = covered_total = 0
+    visible_total = covered_total = compared_total = 0
     for image in coco["images"]:
         meshes = world_meshes(scenes[image["scene_id"]])
         K, T = np.array(image["camera"]["K"]), np.array(image["camera"]["T_cam_from_world"])
@@ -334,11 +336,20 @@ def test_rasteriser_depth_matches_the_render_on_visible_pixels(any_dataset):
             visible = instance == instance_id
             own = mesh_depth_in_camera(mesh.vertices, mesh.faces, K, T, image["width"], image["height"])
             covered = visible & np.isfinite(own)
+            padded = np.pad(own, 1, constant_values=np.inf)
+            rows, cols = own.shape
+            neighbours = np.stack([padded[1 + dr:1 + dr + rows, 1 + dc:1 + dc + cols]
+                                   for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
+            with np.errstate(invalid="ignore"):  # a neighbour off the object (inf) is no jump
+                jump = (np.isfinite(neighbours) & (np.abs(neighbours - own) > 0.05)).any(axis=0)
+            compared = covered & ~jump
             visible_total += int(visible.sum())
             covered_total += int(covered.sum())
-            if covered.any():
-                assert np.abs(depth[covered] - own[covered]).max() < 0.002
+            compared_total += int(compared.sum())
+            if compared.any():
+                assert np.abs(depth[compared] - own[compared]).max() < 0.002
     assert covered_total >= 0.99 * visible_total > 0
+    assert compared_total >= 0.95 * covered_total, (compared_total, covered_total)  # bowl and mug rims
 
 
 def test_order_records_match_the_coco_labels(dataset):

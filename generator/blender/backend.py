@@ -34,7 +34,7 @@ def _world_vertices(obj) -> np.ndarray:
     return local @ m[:3, :3].T + m[:3, 3]
 
 
-def _outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
+def outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
     template = b.template()
     if template is not None:
@@ -138,6 +138,19 @@ def _remove(obj) -> None:
     bpy.data.objects.remove(obj, do_unlink=True)
 
 
+def bodies_of(built: BuiltScene, recipe: SceneRecipe, library: Library) -> tuple[dict, dict]:
+    """What Bullet is told of a built scene: its passive colliders (object -> collision shape) and
+    each object's body parameters (object name -> BodyParams)."""
+    # Bullet's BOX is centred on the origin: right for the procedural table, not for an authored one.
+    passive = {built.bin: "MESH"}
+    if built.table is not None:
+        passive[built.table] = "MESH" if recipe.bin.template_blend else "BOX"
+    bodies = {built.objects[i.instance_id].name: physics.BodyParams(library.mass_kg(i.template, i.dimensions),
+                                                                    library.template(i.template).friction)
+              for i in recipe.objects}
+    return passive, bodies
+
+
 def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library: Library) -> PhysicsResult:
     """Drop the objects wave by wave onto the pile; objects that end outside the bin are deleted
     and reported.
@@ -150,13 +163,7 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
     """
     objects = built.objects
     start = time.perf_counter()
-    # Bullet's BOX is centred on the origin: right for the procedural table, not for an authored one.
-    passive = {built.bin: "MESH"}
-    if built.table is not None:
-        passive[built.table] = "MESH" if recipe.bin.template_blend else "BOX"
-    bodies = {objects[i.instance_id].name: physics.BodyParams(library.mass_kg(i.template, i.dimensions),
-                                                              library.template(i.template).friction)
-              for i in recipe.objects}
+    passive, bodies = bodies_of(built, recipe, library)
     instance_ids = {obj.name: instance_id for instance_id, obj in objects.items()}
     proxies = [p.name for p in (physics.add_hull_proxy(obj) for obj in objects.values()) if p is not None]
     try:
@@ -211,7 +218,7 @@ def _drop_waves(scene, objects: dict, instance_ids: dict, passive: dict, bodies:
         kept[wave] = [objects[i.instance_id] for i in members]
         for objs in kept.values():
             for obj in list(objs):
-                reason = _outside_bin_reason(scene_build.object_matrix_world(obj)[:3, 3], recipe)
+                reason = outside_bin_reason(scene_build.object_matrix_world(obj)[:3, 3], recipe)
                 if reason:
                     objs.remove(obj)
                     removed.append(RemovedObject(instance_ids[obj.name], reason))

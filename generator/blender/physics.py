@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -37,9 +38,25 @@ class WaveReport:
 def _speeds(prev: np.ndarray, cur: np.ndarray, fps: int) -> tuple[np.ndarray, np.ndarray]:
     """Per object, linear (m/s) and angular (rad/s) speed between two frames."""
     linear = np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1) * fps
-    relative = np.einsum("nji,njk->nik", prev[:, :3, :3], cur[:, :3, :3])
-    cos = np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
-    return linear, np.arccos(cos) * fps
+    return linear, rotation_angles(prev[:, :3, :3], cur[:, :3, :3]) * fps
+
+
+def rotation_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) of each rotation from a[..., :, :] to b[..., :, :]."""
+    relative = np.einsum("...ji,...jk->...ik", a, b)
+    return np.arccos(np.clip((np.trace(relative, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0))
+
+
+def _calm(window: np.ndarray, cfg: PhysicsConfig) -> np.ndarray:
+    """Which bodies stayed calm over ``window`` ((frames, n, 4, 4) poses, the first the oldest):
+    none strayed further from its pose at the window's start than it would have moving at the
+    calm speeds for the whole window. A resting body's in-place jitter (Bullet's contacts chatter
+    by a few tenths of a millimetre and degree per frame, faster than the calm speeds frame to frame)
+    is calm; a body that drifts, rolls or bounces is not."""
+    seconds = (len(window) - 1) / cfg.fps
+    drift = np.linalg.norm(window[:, :, :3, 3] - window[0, :, :3, 3], axis=2).max(axis=0)
+    turn = rotation_angles(window[0, :, :3, :3], window[:, :, :3, :3]).max(axis=0)
+    return (drift < cfg.settle_linear_speed * seconds) & (turn < cfg.settle_angular_speed * seconds)
 
 
 def reduced_hull(points: np.ndarray, limit: int = MAX_HULL_POINTS) -> trimesh.Trimesh | None:
@@ -82,10 +99,11 @@ def add_hull_proxy(obj):
 
 
 def substeps_for(cfg: PhysicsConfig, thinnest_m: float, speed_m_s: float) -> int:
-    """Substeps per frame so that a point moving at ``speed_m_s`` moves at most the thinnest
-    collision piece per substep (a thin part must not pass through another in one step); never
-    fewer than the config's."""
-    needed = math.ceil(speed_m_s / (cfg.fps * max(thinnest_m, 1e-4)))
+    """Substeps per frame so that a point moving at ``speed_m_s`` moves at most twice the thinnest
+    collision piece per substep: to pass through another body in one step, a piece must move
+    further than both pieces' widths together, and what a falling body meets in a pile is at rest
+    or slower than itself. Never fewer than the config's."""
+    needed = math.ceil(speed_m_s / (cfg.fps * 2 * max(thinnest_m, 1e-4)))
     return int(min(max(cfg.substeps_per_frame, needed), 100))
 
 
@@ -143,7 +161,7 @@ def simulate_wave(scene, dynamic: list, frozen: list, bodies: dict, passive: dic
     waves, now passive colliders) and ``passive`` ones (object -> collision shape); leave them as
     static poses.
 
-    The wave is settled when every dynamic body stays below the calm speeds for
+    The wave is settled when every dynamic body has stayed calm (``_calm``) over the last
     ``settle_frames`` frames, within ``max_frames``; bodies for which ``gone`` (an (n, 3) array
     of positions -> bool mask) is true have left the bin and are not waited for (one rolling
     over the table would otherwise hold up the pile). Each frame's substeps are sized to the
@@ -195,28 +213,35 @@ def _movers_and_load(objects: list, still: np.ndarray) -> np.ndarray:
         keep = grown
 
 
-def _run_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig,
-               thinnest_m: float, gone: Callable[[np.ndarray], np.ndarray], frame_limit: int
-               ) -> tuple[int, bool, int, np.ndarray | None]:
-    """One rigid-body world from the current poses: (frames run, settled, most substeps, and when
-    it stopped for the tail, which bodies are to go on moving, else None)."""
+def build_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig, frames: int):
+    """A rigid-body world of ``dynamic`` (active) and ``frozen`` objects (passive, with their body
+    parameters) and ``passive`` ones (object -> collision shape), from their current poses, for
+    ``frames`` frames at the config's rate; returns it."""
     scene.render.fps = cfg.fps
     scene.render.fps_base = 1.0
     scene.frame_start = 1
-    scene.frame_end = frame_limit + 1
+    scene.frame_end = frames + 1
     world = compat.rigid_body_world_add(scene)
     world.substeps_per_frame = cfg.substeps_per_frame
     world.solver_iterations = cfg.solver_iterations
     world.use_split_impulse = True
     world.point_cache.frame_start = 1
-    world.point_cache.frame_end = frame_limit + 1
+    world.point_cache.frame_end = frames + 1
     for obj, shape in passive.items():
         _setup_body(world, obj, "PASSIVE", shape, cfg)
     for obj in frozen:
         _add_object(world, obj, "PASSIVE", cfg, bodies[obj.name])
     for obj in dynamic:
         _add_object(world, obj, "ACTIVE", cfg, bodies[obj.name])
+    return world
 
+
+def _run_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig,
+               thinnest_m: float, gone: Callable[[np.ndarray], np.ndarray], frame_limit: int
+               ) -> tuple[int, bool, int, np.ndarray | None]:
+    """One rigid-body world from the current poses: (frames run, settled, most substeps, and when
+    it stopped for the tail, which bodies are to go on moving, else None)."""
+    world = build_world(scene, dynamic, frozen, bodies, passive, cfg, frame_limit)
     radii = np.array([_radius(o) for o in dynamic])
     # A speed measured over the frame before is its middle's: by the end of the next frame gravity
     # can have added 1.5 frames' worth (and an impact passes on no more than the impactor's speed).
@@ -224,7 +249,7 @@ def _run_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, 
     scene.frame_set(1)
     previous = np.array([np.array(o.matrix_world) for o in dynamic])
     frame, settled, most, fastest, tail = 1, False, cfg.substeps_per_frame, 0.0, None
-    calm = np.zeros(len(dynamic), int)  # per body: consecutive calm frames
+    window = deque([previous], maxlen=cfg.settle_frames + 1)  # the poses of the last settle_frames frames
     while frame <= frame_limit:
         substeps = substeps_for(cfg, thinnest_m, fastest + gained)
         if substeps != world.substeps_per_frame:
@@ -237,9 +262,9 @@ def _run_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, 
         linear, angular = _speeds(previous, current, cfg.fps)
         previous = current
         fastest = float((linear + angular * radii)[watched].max()) if watched.any() else 0.0
-        calm = np.where((linear < cfg.settle_linear_speed) & (angular < cfg.settle_angular_speed) | ~watched,
-                        calm + 1, 0)
-        still = calm >= cfg.settle_frames
+        window.append(current)
+        full = len(window) == window.maxlen
+        still = (_calm(np.array(window), cfg) if full else np.zeros(len(dynamic), bool)) | ~watched
         if still.all():
             settled = True
             break
