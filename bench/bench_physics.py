@@ -42,6 +42,7 @@ import yaml  # noqa: E402
 from bench_output import emit  # noqa: E402
 
 from generator.config import validate  # noqa: E402
+from generator.datasets import deepest_penetration, placements, posed_meshes  # noqa: E402
 
 CURVE = (10, 20, 40, 80, 120)
 FILL = 0.4
@@ -64,23 +65,6 @@ def label_stats(annotations: list[dict]) -> dict:
     names = [f"{lo:g}-{min(hi, 1):g}" for lo, hi in zip(OCCLUSION_BINS, OCCLUSION_BINS[1:])]
     return {"annotations": len(annotations), "occlusion_histogram": dict(zip(names, counts.tolist())),
             "layers": {str(layer): sum(a["layer"] == layer for a in annotations) for layer in range(4)}}
-
-
-def max_penetration_m(scenes: list[dict], library) -> float:
-    """The deepest vertex of one settled object's mesh inside another's, over the scenes."""
-    deepest = 0.0
-    for scene in scenes:
-        dimensions = {o["instance_id"]: o["dimensions"] for o in scene["recipe"]["objects"]}
-        meshes = []
-        for placed in scene["objects"]:
-            mesh = library.mesh(placed["template"], dimensions[placed["instance_id"]])
-            mesh.apply_transform(np.array(placed["T_world_from_object"]))
-            meshes.append(mesh)
-        for a in meshes:
-            for other in meshes:
-                if a is not other and (a.bounds[0] < other.bounds[1]).all() and (other.bounds[0] < a.bounds[1]).all():
-                    deepest = max(deepest, float(other.nearest.signed_distance(a.vertices).max()))
-    return deepest
 
 
 @contextlib.contextmanager
@@ -129,7 +113,8 @@ def pile_point(config: dict, scenes: int) -> dict:
             "settle_rate": round(1 - len(settle["skipped_scenes"]) / scenes, 3),
             "left_share": settle["left_bin_share"], "waves": settle["waves"], "redrops": settle["redrops"],
             "frames_total": settle["frames_total"],
-            "max_penetration_mm": round(1000 * max_penetration_m(result["scenes"], result["library"]), 2),
+            "max_penetration_mm": round(1000 * max(deepest_penetration(posed_meshes(placements(s), result["library"]))[0]
+                                                  for s in result["scenes"]), 2),
             "above_rim": [int(sum(np.array(o["T_world_from_object"])[2, 3] > s["recipe"]["bin"]["height_m"]
                                   for o in s["objects"])) for s in result["scenes"]],
             **label_stats(result["coco"]["annotations"])}
@@ -193,6 +178,154 @@ def ablation(repeat: int) -> dict:
     return report
 
 
+HUNDRED_BIN = scaled_bin(100)
+RELEASE_FRAMES = 60
+
+
+def release_drift(scene, poses: dict, objects: dict, bodies: dict, passive: dict, cfg) -> dict:
+    """The settled pile released from rest for RELEASE_FRAMES frames (every kept object active):
+    how far its bodies move, in mm (largest, 95th percentile) and how many move more than 5 mm.
+    A settled pile should hardly move; Bullet piles creep a little."""
+    from generator.blender import compat, physics
+
+    kept = [objects[i] for i in poses]
+    physics.build_world(scene, kept, [], bodies, passive, cfg, RELEASE_FRAMES)
+    for frame in range(1, RELEASE_FRAMES + 2):
+        scene.frame_set(frame)
+    moved = np.array([np.linalg.norm(np.array(o.matrix_world)[:3, 3] - poses[i][:3, 3]) for i, o in zip(poses, kept)])
+    compat.rigid_body_world_remove(scene)
+    return {"max_mm": round(1000 * float(moved.max()), 1), "p95_mm": round(1000 * float(np.percentile(moved, 95)), 1),
+            "over_5mm": int((moved > 0.005).sum())}
+
+
+def hundred_objects(seeds: list[int]) -> list[dict]:
+    """The 100-object target: fill 0.4 of the bin the curve uses for 100 objects, one scene per seed;
+    physics seconds, frames, what left, the deepest penetration, and the pile released for 1 s."""
+    import bpy
+
+    from generator.blender import backend, compat
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    points = []
+    for seed in seeds:
+        config = validate({"dataset": {"seed": seed}, "bin": HUNDRED_BIN, "objects": {"fill": FILL}}, "bench")
+        library = resolve(config)
+        recipe = sample_scene_recipe(config, library, 0)
+        compat.reset_to_empty_scene()
+        scene = bpy.context.scene
+        built = backend.build_scene(recipe, library)
+        passive, bodies = backend.bodies_of(built, recipe, library)
+        with cpu_timed_drop() as cpu_seconds:
+            result = backend.drop(scene, built, recipe, config, library)
+        objects = {i: built.objects[i] for i in result.poses}  # the removed ones are deleted
+        templates = {o.instance_id: (o.template, o.dimensions) for o in recipe.objects}
+        meshes = posed_meshes([(*templates[i], pose) for i, pose in result.poses.items()], library)
+        points.append({"seed": seed, "objects": len(recipe.objects), "wall_s": round(result.seconds, 2),
+                       "cpu_s": cpu_seconds[0], "frames": sum(w["frames"] for w in result.waves),
+                       "waves": len(result.waves), "redrops": sum(w["redrops"] for w in result.waves),
+                       "left_the_bin": len(result.removed),
+                       "max_penetration_mm": round(1000 * deepest_penetration(meshes)[0], 2),
+                       "released_1s": release_drift(scene, result.poses, objects, bodies, passive, config.physics)})
+    return points
+
+
+# BlenderProc's settle loop as its documentation gives it (simulate_physics_and_fix_final_poses with
+# its defaults): Blender's default 24 fps, 10 substeps a frame, 10 solver iterations, no split
+# impulse; simulate 4 s, then every 2 s stop once no body has moved 1 cm or turned 0.1 rad over the
+# last second; at most 40 s.
+BLENDERPROC_LOOP = {"fps": 24, "substeps_per_frame": 10, "solver_iterations": 10, "first_check_s": 4.0,
+                    "check_every_s": 2.0, "max_s": 40.0, "moved_m": 0.01, "turned_rad": 0.1}
+
+
+def blenderproc_loop(config_dict: dict) -> dict:
+    """The config's first scene (one wave) dropped from binsynth's spawn poses with binsynth's bodies
+    (collision shapes, masses, friction, damping, margin) and BlenderProc's loop; the drop's seconds
+    (wall and CPU, from the collision proxies to the final poses), frames, and the pile it left."""
+    import bpy
+
+    from generator.blender import backend, compat, physics, scene as scene_build
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    config = validate(config_dict, "bench")
+    library = resolve(config)
+    recipe = sample_scene_recipe(config, library, 0)
+    if len({i.wave for i in recipe.objects}) != 1:
+        raise SystemExit("bench_physics: the BlenderProc loop drops a single wave")
+    compat.reset_to_empty_scene()
+    scene = bpy.context.scene
+    built = backend.build_scene(recipe, library)
+    base = recipe.bin.rim_z() if recipe.spawn_base == "rim" else recipe.bin.floor_z()
+    for inst in recipe.objects:
+        (x, y, dz), quaternion = inst.spawn_offset, inst.spawn_quaternion
+        scene_build.place(built.objects[inst.instance_id], (x, y, base + dz), quaternion)
+    objects = [built.objects[i.instance_id] for i in recipe.objects]
+    passive, bodies = backend.bodies_of(built, recipe, library)
+
+    loop = BLENDERPROC_LOOP
+    fps = loop["fps"]
+    started, cpu_started = time.perf_counter(), time.process_time()
+    for obj in objects:
+        physics.add_hull_proxy(obj)
+    cfg = config.physics.model_copy(update={"fps": fps, "substeps_per_frame": loop["substeps_per_frame"],
+                                            "solver_iterations": loop["solver_iterations"], "deactivation": False})
+    world = physics.build_world(scene, objects, [], bodies, passive, cfg, int(loop["max_s"] * fps))
+    world.use_split_impulse = False
+
+    def poses() -> np.ndarray:
+        return np.array([np.array(o.matrix_world) for o in objects])
+
+    frame, check_s = 1, loop["first_check_s"]
+    scene.frame_set(frame)
+    while True:
+        check = int(check_s * fps)
+        for frame in range(frame + 1, check + 1):
+            scene.frame_set(frame)
+            if frame == check - fps:
+                second_before = poses()
+        now = poses()
+        moved = float(np.linalg.norm(now[:, :3, 3] - second_before[:, :3, 3], axis=1).max())
+        turned = float(physics.rotation_angles(second_before[:, :3, :3], now[:, :3, :3]).max())
+        stopped = moved < loop["moved_m"] and turned < loop["turned_rad"]
+        if stopped or check_s + loop["check_every_s"] >= loop["max_s"]:
+            break
+        check_s += loop["check_every_s"]
+    compat.rigid_body_world_remove(scene)
+    seconds, cpu = time.perf_counter() - started, time.process_time() - cpu_started
+
+    outside = sum(backend.outside_bin_reason(pose[:3, 3], recipe) is not None for pose in now)
+    meshes = posed_meshes([(i.template, i.dimensions, pose) for i, pose in zip(recipe.objects, now)], library)
+    return {"wall_s": round(seconds, 2), "cpu_s": round(cpu, 2), "frames": check, "simulated_s": check_s,
+            "stopped": stopped, "left_the_bin": outside,
+            "max_penetration_mm": round(1000 * deepest_penetration(meshes)[0], 2)}
+
+
+def versus_blenderproc(repeat: int) -> dict:
+    """bench_generate's 20-object scene dropped by binsynth and by BlenderProc's loop, alternately."""
+    from generator.blender import backend
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    twenty = {"dataset": {"seed": 2024}, "objects": {"count": [20, 20]}}
+    config = validate(twenty, "bench")
+    library = resolve(config)
+    runs: dict[str, list] = {"binsynth": [], "blenderproc_loop": []}
+    for _ in range(repeat):
+        recipe = sample_scene_recipe(config, library, 0)
+        with cpu_timed_drop() as cpu_seconds:
+            _, result, _ = backend.build_and_drop(recipe, config, library)
+        templates = {o.instance_id: (o.template, o.dimensions) for o in recipe.objects}
+        meshes = posed_meshes([(*templates[i], pose) for i, pose in result.poses.items()], library)
+        runs["binsynth"].append({"wall_s": round(result.seconds, 2),
+                                 "cpu_s": cpu_seconds[0],
+                                 "frames": sum(w["frames"] for w in result.waves), "left_the_bin": len(result.removed),
+                                 "max_penetration_mm": round(1000 * deepest_penetration(meshes)[0], 2)})
+        runs["blenderproc_loop"].append(blenderproc_loop(twenty))
+    ratio = np.median([r["cpu_s"] for r in runs["blenderproc_loop"]]) / np.median([r["cpu_s"] for r in runs["binsynth"]])
+    return {**runs, "blenderproc_over_binsynth_cpu": round(float(ratio), 2)}
+
+
 def presets(scenes: int) -> dict:
     report = {}
     for name in ("default", "ycb"):
@@ -217,6 +350,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2, help="runs per ablation variant")
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--presets", action="store_true", help="also the label statistics of the presets")
+    parser.add_argument("--skip-blenderproc", action="store_true", help="leave out the BlenderProc loop comparison")
+    parser.add_argument("--hundred-seeds", type=int, nargs="*", default=[2024, 7, 11, 3, 5],
+                        help="seeds of the 100-object scenes (none: leave them out)")
     parser.add_argument("--skip-curve", action="store_true")
     parser.add_argument("--skip-ablation", action="store_true")
     parser.add_argument("--skip-fill", action="store_true", help="leave out the fill-0.6 euro container")
@@ -233,6 +369,10 @@ def main() -> None:
                                         args.scenes)
     if not args.skip_ablation:
         result["ablation_physics_s"] = ablation(args.repeat)
+    if args.hundred_seeds:
+        result["hundred_objects"] = hundred_objects(args.hundred_seeds)
+    if not args.skip_blenderproc:
+        result["versus_blenderproc"] = versus_blenderproc(args.repeat)
     if args.presets:
         result["presets"] = presets(2)
     result["bench_s"] = round(time.perf_counter() - started, 1)
