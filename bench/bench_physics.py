@@ -198,6 +198,15 @@ def release_drift(scene, poses: dict, objects: dict, bodies: dict, passive: dict
             "over_5mm": int((moved > 0.005).sum())}
 
 
+def drop_figures(result, recipe, library, cpu_s: float) -> dict:
+    """A binsynth drop's seconds (wall, CPU), frames, what left the bin and the deepest penetration
+    between the settled meshes."""
+    templates = {o.instance_id: (o.template, o.dimensions) for o in recipe.objects}
+    meshes = posed_meshes([(*templates[i], pose) for i, pose in result.poses.items()], library)
+    return {"wall_s": round(result.seconds, 2), "cpu_s": cpu_s, "frames": sum(w["frames"] for w in result.waves),
+            "left_the_bin": len(result.removed), "max_penetration_mm": round(1000 * deepest_penetration(meshes)[0], 2)}
+
+
 def hundred_objects(seeds: list[int]) -> list[dict]:
     """The 100-object target: fill 0.4 of the bin the curve uses for 100 objects, one scene per seed;
     physics seconds, frames, what left, the deepest penetration, and the pile released for 1 s."""
@@ -219,13 +228,8 @@ def hundred_objects(seeds: list[int]) -> list[dict]:
         with cpu_timed_drop() as cpu_seconds:
             result = backend.drop(scene, built, recipe, config, library)
         objects = {i: built.objects[i] for i in result.poses}  # the removed ones are deleted
-        templates = {o.instance_id: (o.template, o.dimensions) for o in recipe.objects}
-        meshes = posed_meshes([(*templates[i], pose) for i, pose in result.poses.items()], library)
-        points.append({"seed": seed, "objects": len(recipe.objects), "wall_s": round(result.seconds, 2),
-                       "cpu_s": cpu_seconds[0], "frames": sum(w["frames"] for w in result.waves),
-                       "waves": len(result.waves), "redrops": sum(w["redrops"] for w in result.waves),
-                       "left_the_bin": len(result.removed),
-                       "max_penetration_mm": round(1000 * deepest_penetration(meshes)[0], 2),
+        points.append({"seed": seed, "objects": len(recipe.objects),
+                       **drop_figures(result, recipe, library, cpu_seconds[0]), "waves": len(result.waves), "redrops": sum(w["redrops"] for w in result.waves),
                        "released_1s": release_drift(scene, result.poses, objects, bodies, passive, config.physics)})
     return points
 
@@ -315,12 +319,7 @@ def versus_blenderproc(repeat: int) -> dict:
         recipe = sample_scene_recipe(config, library, 0)
         with cpu_timed_drop() as cpu_seconds:
             _, result, _ = backend.build_and_drop(recipe, config, library)
-        templates = {o.instance_id: (o.template, o.dimensions) for o in recipe.objects}
-        meshes = posed_meshes([(*templates[i], pose) for i, pose in result.poses.items()], library)
-        runs["binsynth"].append({"wall_s": round(result.seconds, 2),
-                                 "cpu_s": cpu_seconds[0],
-                                 "frames": sum(w["frames"] for w in result.waves), "left_the_bin": len(result.removed),
-                                 "max_penetration_mm": round(1000 * deepest_penetration(meshes)[0], 2)})
+        runs["binsynth"].append(drop_figures(result, recipe, library, cpu_seconds[0]))
         runs["blenderproc_loop"].append(blenderproc_loop(twenty))
     ratio = np.median([r["cpu_s"] for r in runs["blenderproc_loop"]]) / np.median([r["cpu_s"] for r in runs["binsynth"]])
     return {**runs, "blenderproc_over_binsynth_cpu": round(float(ratio), 2)}

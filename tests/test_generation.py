@@ -14,6 +14,7 @@ from pycocotools.cocoeval import COCOeval
 
 from generator.camera import backproject
 from generator.config import Config
+from generator.datasets import placements, posed_meshes
 from generator.library import resolve
 from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
 from tests.conftest import generate_dataset, read_json
@@ -26,13 +27,7 @@ def scene_records(dataset):
 
 
 def world_meshes(scene):
-    dims = {o["instance_id"]: o for o in scene["recipe"]["objects"]}
-    meshes = {}
-    for obj in scene["objects"]:
-        mesh = SHIPPED.mesh(obj["template"], dims[obj["instance_id"]]["dimensions"])
-        mesh.apply_transform(np.array(obj["T_world_from_object"]))
-        meshes[obj["instance_id"]] = mesh
-    return meshes
+    return dict(zip((o["instance_id"] for o in scene["objects"]), posed_meshes(placements(scene), SHIPPED)))
 
 
 def bin_mesh(scene):
