@@ -210,3 +210,65 @@ def test_calm_tolerates_jitter_in_place_but_not_drift_or_a_bounce():
     bounce = poses(np.outer(np.sin(np.pi * t / t[-1]), [0, 0, 0.004]), np.zeros((frames, 3)))
     window = np.stack([jitter, drift, turn, bounce], axis=1)  # (frames, bodies, 4, 4)
     assert _calm(window, physics).tolist() == [True, False, False, False]
+
+
+def test_one_drop_world_restarts_each_run_from_the_current_poses_and_holds_frozen_bodies_still():
+    """The runs of a drop share one rigid-body world: each must start from where the last left the
+    bodies (not from Blender's cache of the last run), hold its frozen bodies still, and let a body
+    frozen before move again."""
+    import bpy
+    from mathutils import Vector
+
+    from generator.blender import compat, physics
+
+    compat.reset_to_empty_scene()
+    scene = bpy.context.scene
+    cfg = validate({}, "drop world test").physics
+
+    def box(name: str, size: tuple, z: float):
+        sx, sy, sz = (s / 2 for s in size)
+        corners = [(x, y, zz) for x in (-sx, sx) for y in (-sy, sy) for zz in (-sz, sz)]
+        faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+        mesh = bpy.data.meshes.new(name)
+        mesh.from_pydata(corners, [], faces)
+        obj = bpy.data.objects.new(name, mesh)
+        scene.collection.objects.link(obj)
+        obj.location = (0.0, 0.0, z)
+        return obj
+
+    floor = box("floor", (2.0, 2.0, 0.1), -0.05)  # top at z = 0
+    a, b = box("a", (0.1, 0.1, 0.1), 0.3), box("b", (0.1, 0.1, 0.1), 0.3)
+    b.location.x = 0.4
+    bodies = {o.name: physics.BodyParams(mass_kg=1.0, friction=None) for o in (a, b)}
+    world = physics.DropWorld(scene, bodies, {floor: "BOX"}, cfg)
+
+    def height(obj) -> float:
+        return float(np.array(obj.matrix_world)[2, 3])
+
+    def drop(dynamic: list, frozen: list) -> None:
+        report = physics.simulate_wave(world, dynamic, frozen, 0, 0.1, lambda p: np.zeros(len(p), bool))
+        assert report.settled
+
+    try:
+        drop([a, b], [])
+        assert height(a) == pytest.approx(0.05, abs=0.003) and height(b) == pytest.approx(0.05, abs=0.003)
+        # a is lifted into the air and frozen there; b is lifted above it: b must land on a, which
+        # must not move (from the cached run, b would stay on the floor)
+        a.matrix_world.translation = (0.0, 0.0, 0.4)
+        b.matrix_world.translation = (0.0, 0.0, 0.6)
+        drop([b], [a])
+        assert height(a) == pytest.approx(0.4, abs=1e-6)
+        assert height(b) == pytest.approx(0.5, abs=0.003)
+        b.matrix_world.translation = (0.4, 0.0, 0.3)  # beside a, which now moves again: both fall
+        drop([a, b], [])
+        assert height(a) == pytest.approx(0.05, abs=0.003) and height(b) == pytest.approx(0.05, abs=0.003)
+        # the same bodies and types again (a re-drop): b, put above a, lands on it
+        b.matrix_world.translation = a.matrix_world.translation + Vector((0.0, 0.0, 0.2))
+        drop([a, b], [])
+        assert height(b) == pytest.approx(0.15, abs=0.004)
+    finally:
+        world.close()
+    assert scene.rigidbody_world is None
+    final = [height(a), height(b)]
+    scene.frame_set(40)  # plain transforms now: no frame moves them
+    assert [height(a), height(b)] == final

@@ -166,16 +166,18 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
     passive, bodies = bodies_of(built, recipe, library)
     instance_ids = {obj.name: instance_id for instance_id, obj in objects.items()}
     proxies = [p.name for p in (physics.add_hull_proxy(obj) for obj in objects.values()) if p is not None]
+    world = physics.DropWorld(scene, bodies, passive, config.physics)
     try:
-        return _drop_waves(scene, objects, instance_ids, passive, bodies, recipe, config, library, start)
+        return _drop_waves(world, objects, instance_ids, recipe, config, library, start)
     finally:  # the reduced hulls are for Bullet only: nothing after the drop sees them
+        world.close()
         for name in proxies:
             if name in bpy.data.objects:  # not deleted with an object that left the bin
                 bpy.data.objects.remove(bpy.data.objects[name], do_unlink=True)
 
 
-def _drop_waves(scene, objects: dict, instance_ids: dict, passive: dict, bodies: dict, recipe: SceneRecipe,
-                config: Config, library: Library, start: float) -> PhysicsResult:
+def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, recipe: SceneRecipe, config: Config,
+                library: Library, start: float) -> PhysicsResult:
     cfg = config.physics
     thinnest = _thinnest_piece_m(objects.values())
     gone = _outside_mask(recipe)
@@ -204,8 +206,8 @@ def _drop_waves(scene, objects: dict, instance_ids: dict, passive: dict, bodies:
                 (x, y, dz), quaternion = spawn[inst.instance_id]
                 scene_build.place(objects[inst.instance_id], (x, y, base + dz), quaternion)
             with compat.silenced_output():
-                report = physics.simulate_wave(scene, moving + [objects[i.instance_id] for i in members], frozen,
-                                               bodies, passive, cfg, wave, thinnest, gone)
+                report = physics.simulate_wave(world, moving + [objects[i.instance_id] for i in members], frozen,
+                                               wave, thinnest, gone)
             frames += report.frames
             if report.settled:
                 break
@@ -222,6 +224,7 @@ def _drop_waves(scene, objects: dict, instance_ids: dict, passive: dict, bodies:
                 if reason:
                     objs.remove(obj)
                     removed.append(RemovedObject(instance_ids[obj.name], reason))
+                    world.forget(obj)
                     _remove(obj)
 
     poses = {instance_ids[o.name]: scene_build.object_matrix_world(o) for objs in kept.values() for o in objs}

@@ -127,7 +127,7 @@ def _setup_body(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, para
     body.angular_damping = cfg.angular_damping
     if params is not None and mass:
         body.mass = params.mass_kg
-    if body_type == "ACTIVE" and cfg.deactivation:
+    if cfg.deactivation:  # set on passive bodies too: a frozen body may move again in a later run
         # Bullet puts a body to sleep once it has stayed below these speeds for 2 s (its
         # deactivation time): the calm thresholds, so a sleeping body is a calm one that no
         # longer jitters or costs solver time.
@@ -146,7 +146,7 @@ def _add_object(world, obj, body_type: str, cfg: PhysicsConfig, params: BodyPara
 
 # Once a wave has landed and all but a few of its bodies have come to rest, the rest holds up the
 # settle while each frame still solves every contact of the pile (the pile is one Bullet island,
-# which sleeps only when all of it has been calm for 2 s). The drop then goes on in a new world in
+# which sleeps only when all of it has been calm for 2 s). The drop then goes on in a new run in
 # which the calm bodies away from the movers are passive colliders (as settled waves are).
 TAIL_AFTER_FRAMES = 30
 TAIL_CHECK_FRAMES = 10
@@ -155,11 +155,11 @@ TAIL_KEEP_SHARE = 0.9
 NEIGHBOUR_GAP_M = 0.01
 
 
-def simulate_wave(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig, wave: int,
-                  thinnest_m: float, gone: Callable[[np.ndarray], np.ndarray]) -> WaveReport:
+def simulate_wave(world: "DropWorld", dynamic: list, frozen: list, wave: int, thinnest_m: float,
+                  gone: Callable[[np.ndarray], np.ndarray]) -> WaveReport:
     """Drop ``dynamic`` objects from their current poses onto ``frozen`` objects (settled lower
-    waves, now passive colliders) and ``passive`` ones (object -> collision shape); leave them as
-    static poses.
+    waves, passive colliders now) and the world's passive colliders; leave them at rest, their
+    poses plain object transforms.
 
     The wave is settled when every dynamic body has stayed calm (``_calm``) over the last
     ``settle_frames`` frames, within ``max_frames``; bodies for which ``gone`` (an (n, 3) array
@@ -168,14 +168,12 @@ def simulate_wave(scene, dynamic: list, frozen: list, bodies: dict, passive: dic
     fastest surface point of the frame before (``substeps_for``, ``thinnest_m``): many while the
     wave falls, the config's once it has landed. When at most TAIL_MOVING_SHARE of the bodies
     still move, the calm ones that touch no mover and rest on none are frozen (``_movers_and_load``)
-    and the movers go on from rest with their neighbours. After each run the rigid-body world is
-    removed and the final transforms are written back as plain object transforms, so rendering
-    never depends on the point cache or the current frame.
+    and the movers go on from rest with their neighbours.
     """
+    cfg = world.cfg
     frames, most, moving = 0, cfg.substeps_per_frame, list(dynamic)
     while True:
-        run, settled, substeps, keep = _run_world(scene, moving, frozen, bodies, passive, cfg, thinnest_m, gone,
-                                                  cfg.max_frames - frames)
+        run, settled, substeps, keep = _run(world, moving, frozen, thinnest_m, gone, cfg.max_frames - frames)
         frames, most = frames + run, max(most, substeps)
         if settled or keep is None or frames >= cfg.max_frames:
             return WaveReport(wave=wave, frames=frames, settled=settled, substeps=most)
@@ -213,20 +211,24 @@ def _movers_and_load(objects: list, still: np.ndarray) -> np.ndarray:
         keep = grown
 
 
-def build_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig, frames: int):
-    """A rigid-body world of ``dynamic`` (active) and ``frozen`` objects (passive, with their body
-    parameters) and ``passive`` ones (object -> collision shape), from their current poses, for
-    ``frames`` frames at the config's rate; returns it."""
+def _configure_world(scene, world, cfg: PhysicsConfig, frames: int) -> None:
     scene.render.fps = cfg.fps
     scene.render.fps_base = 1.0
     scene.frame_start = 1
     scene.frame_end = frames + 1
-    world = compat.rigid_body_world_add(scene)
     world.substeps_per_frame = cfg.substeps_per_frame
     world.solver_iterations = cfg.solver_iterations
     world.use_split_impulse = True
     world.point_cache.frame_start = 1
     world.point_cache.frame_end = frames + 1
+
+
+def build_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig, frames: int):
+    """A rigid-body world of ``dynamic`` (active) and ``frozen`` objects (passive, with their body
+    parameters) and ``passive`` ones (object -> collision shape), from their current poses, for
+    ``frames`` frames at the config's rate; returns it."""
+    world = compat.rigid_body_world_add(scene)
+    _configure_world(scene, world, cfg, frames)
     for obj, shape in passive.items():
         _setup_body(world, obj, "PASSIVE", shape, cfg)
     for obj in frozen:
@@ -236,17 +238,73 @@ def build_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict,
     return world
 
 
-def _run_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig,
-               thinnest_m: float, gone: Callable[[np.ndarray], np.ndarray], frame_limit: int
-               ) -> tuple[int, bool, int, np.ndarray | None]:
-    """One rigid-body world from the current poses: (frames run, settled, most substeps, and when
-    it stopped for the tail, which bodies are to go on moving, else None)."""
-    world = build_world(scene, dynamic, frozen, bodies, passive, cfg, frame_limit)
+class DropWorld:
+    """One rigid-body world for the runs of a drop (its waves and their tails). Adding and removing
+    a world costs about half a second with a hundred bodies (Blender re-evaluates the whole
+    scene each time); a run in the same world only changes its bodies' types and restarts the
+    simulation from the current poses, for which Blender rebuilds the Bullet world itself.
+    ``close`` removes it and leaves every body's pose a plain object transform."""
+
+    def __init__(self, scene, bodies: dict, passive: dict, cfg: PhysicsConfig):
+        self.scene, self.bodies, self.passive, self.cfg = scene, bodies, passive, cfg
+        self.world = None
+        self.types: dict = {}  # object -> its body type in the world
+
+    def start(self, dynamic: list, frozen: list):
+        """Make ``dynamic`` active and ``frozen`` passive bodies and restart the simulation at frame
+        1 from the current poses; returns the Blender world."""
+        if self.world is None:
+            self.world = compat.rigid_body_world_add(self.scene)
+            for obj, shape in self.passive.items():
+                _setup_body(self.world, obj, "PASSIVE", shape, self.cfg)
+        for objects, body_type in ((frozen, "PASSIVE"), (dynamic, "ACTIVE")):
+            for obj in objects:
+                if obj not in self.types:
+                    _add_object(self.world, obj, body_type, self.cfg, self.bodies[obj.name])
+                elif self.types[obj] != body_type:
+                    for piece in [obj, *obj.children]:
+                        piece.rigid_body.type = body_type
+                self.types[obj] = body_type
+        # Setting the world's settings also marks its point cache outdated, so the next run is
+        # simulated from the current poses and not read from the last run's cache.
+        _configure_world(self.scene, self.world, self.cfg, self.cfg.max_frames)
+        self.scene.frame_set(1)
+        return self.world
+
+    def rest(self, objects: list) -> None:
+        """Back at frame 1, with ``objects`` left where the run moved them."""
+        final = [o.matrix_world.copy() for o in objects]
+        self.scene.frame_set(1)
+        for obj, matrix in zip(objects, final):
+            obj.matrix_world = matrix
+
+    def forget(self, obj) -> None:
+        """``obj`` is about to be deleted: Bullet's world must not keep it."""
+        if obj in self.types:
+            self.close()
+
+    def close(self) -> None:
+        if self.world is None:
+            return
+        objects = [o for o in self.types if o.name in bpy.data.objects]
+        final = [o.matrix_world.copy() for o in objects]
+        compat.rigid_body_world_remove(self.scene)
+        self.scene.frame_set(1)
+        for obj, matrix in zip(objects, final):
+            obj.matrix_world = matrix
+        self.world, self.types = None, {}
+
+
+def _run(drop_world: DropWorld, dynamic: list, frozen: list, thinnest_m: float,
+         gone: Callable[[np.ndarray], np.ndarray], frame_limit: int) -> tuple[int, bool, int, np.ndarray | None]:
+    """One run of the drop world from the current poses: (frames run, settled, most substeps, and
+    when it stopped for the tail, which bodies are to go on moving, else None)."""
+    scene, cfg = drop_world.scene, drop_world.cfg
+    world = drop_world.start(dynamic, frozen)
     radii = np.array([_radius(o) for o in dynamic])
     # A speed measured over the frame before is its middle's: by the end of the next frame gravity
     # can have added 1.5 frames' worth (and an impact passes on no more than the impactor's speed).
     gained = 2 * GRAVITY / cfg.fps
-    scene.frame_set(1)
     previous = np.array([np.array(o.matrix_world) for o in dynamic])
     frame, settled, most, fastest, tail = 1, False, cfg.substeps_per_frame, 0.0, None
     window = deque([previous], maxlen=cfg.settle_frames + 1)  # the poses of the last settle_frames frames
@@ -271,13 +329,8 @@ def _run_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, 
         if (frame > TAIL_AFTER_FRAMES and frame % TAIL_CHECK_FRAMES == 0
                 and (~still).sum() <= TAIL_MOVING_SHARE * len(dynamic)):
             keep = _movers_and_load(dynamic, still)
-            if keep.sum() <= TAIL_KEEP_SHARE * len(dynamic):  # else a new world would not pay for itself
+            if keep.sum() <= TAIL_KEEP_SHARE * len(dynamic):  # else a new run would not pay for itself
                 tail = keep
                 break
-
-    final = {o.name: o.matrix_world.copy() for o in dynamic}
-    compat.rigid_body_world_remove(scene)
-    scene.frame_set(1)
-    for obj in dynamic:
-        obj.matrix_world = final[obj.name]
+    drop_world.rest(dynamic)
     return frame - 1, settled, most, tail
