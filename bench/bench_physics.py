@@ -248,7 +248,7 @@ def blenderproc_loop(config_dict: dict) -> dict:
     (wall and CPU, from the collision proxies to the final poses), frames, and the pile it left."""
     import bpy
 
-    from generator.blender import backend, compat, physics, scene as scene_build
+    from generator.blender import backend, compat, physics
     from generator.library import resolve
     from generator.recipe import sample_scene_recipe
 
@@ -260,10 +260,8 @@ def blenderproc_loop(config_dict: dict) -> dict:
     compat.reset_to_empty_scene()
     scene = bpy.context.scene
     built = backend.build_scene(recipe, library)
-    base = recipe.bin.rim_z() if recipe.spawn_base == "rim" else recipe.bin.floor_z()
-    for inst in recipe.objects:
-        (x, y, dz), quaternion = inst.spawn_offset, inst.spawn_quaternion
-        scene_build.place(built.objects[inst.instance_id], (x, y, base + dz), quaternion)
+    backend.place_wave(built.objects, {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in recipe.objects},
+                       backend.spawn_base_z(recipe, []))
     objects = [built.objects[i.instance_id] for i in recipe.objects]
     passive, bodies = backend.bodies_of(built, recipe, library)
 

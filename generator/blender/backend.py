@@ -176,12 +176,25 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
                 bpy.data.objects.remove(bpy.data.objects[name], do_unlink=True)
 
 
+def spawn_base_z(recipe: SceneRecipe, lower: list) -> float:
+    """Height a wave's spawn offsets are above: the rim or the floor (``recipe.spawn_base``), or the
+    top of the ``lower`` objects (the pile) once that is higher."""
+    base = recipe.bin.rim_z() if recipe.spawn_base == "rim" else recipe.bin.floor_z()
+    return max([base] + [float(_world_vertices(o)[:, 2].max()) for o in lower])
+
+
+def place_wave(objects: dict, spawn: dict, base: float) -> None:
+    """Put a wave's objects (instance_id -> object) at their spawn poses (instance_id -> (offset,
+    quaternion)) above ``base``."""
+    for instance_id, ((x, y, dz), quaternion) in spawn.items():
+        scene_build.place(objects[instance_id], (x, y, base + dz), quaternion)
+
+
 def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, recipe: SceneRecipe, config: Config,
                 library: Library, start: float) -> PhysicsResult:
     cfg = config.physics
     thinnest = _thinnest_piece_m(objects.values())
     gone = _outside_mask(recipe)
-    floor = recipe.bin.floor_z()
 
     removed: list[RemovedObject] = []
     kept: dict[int, list] = {}  # wave -> its objects still in the bin
@@ -191,9 +204,7 @@ def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, rec
         lower = [o for w, objs in kept.items() for o in objs]
         moving = kept.get(wave - 1, []) if cfg.freeze_settled_waves else lower
         frozen = [o for o in lower if o not in moving]
-        base = recipe.bin.rim_z() if recipe.spawn_base == "rim" else floor
-        if lower:
-            base = max(base, max(float(_world_vertices(o)[:, 2].max()) for o in lower))
+        base = spawn_base_z(recipe, lower)
         before = {o.name: o.matrix_world.copy() for o in moving}
         spawn = {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in members}
         frames = 0
@@ -202,9 +213,7 @@ def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, rec
                 spawn = redrop_spawn(config, library, recipe, wave, attempt)
                 for obj in moving:
                     obj.matrix_world = before[obj.name]
-            for inst in members:
-                (x, y, dz), quaternion = spawn[inst.instance_id]
-                scene_build.place(objects[inst.instance_id], (x, y, base + dz), quaternion)
+            place_wave(objects, spawn, base)
             with compat.silenced_output():
                 report = physics.simulate_wave(world, moving + [objects[i.instance_id] for i in members], frozen,
                                                wave, thinnest, gone)
