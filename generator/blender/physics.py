@@ -279,19 +279,17 @@ class DropWorld:
             obj.matrix_world = matrix
 
     def forget(self, obj) -> None:
-        """``obj`` is about to be deleted: Bullet's world must not keep it."""
+        """``obj`` is about to be deleted: close the world first if it holds it (a world must not
+        hold a deleted object); the next run opens a new one."""
         if obj in self.types:
             self.close()
 
     def close(self) -> None:
         if self.world is None:
             return
-        objects = [o for o in self.types if o.name in bpy.data.objects]
-        final = [o.matrix_world.copy() for o in objects]
+        self.rest(list(self.types))
         compat.rigid_body_world_remove(self.scene)
         self.scene.frame_set(1)
-        for obj, matrix in zip(objects, final):
-            obj.matrix_world = matrix
         self.world, self.types = None, {}
 
 
