@@ -186,14 +186,15 @@ def release_drift(scene, poses: dict, objects: dict, bodies: dict, passive: dict
     """The settled pile released from rest for RELEASE_FRAMES frames (every kept object active):
     how far its bodies move, in mm (largest, 95th percentile) and how many move more than 5 mm.
     A settled pile should hardly move; Bullet piles creep a little."""
-    from generator.blender import compat, physics
+    from generator.blender import physics
 
     kept = [objects[i] for i in poses]
-    physics.build_world(scene, kept, [], bodies, passive, cfg, RELEASE_FRAMES)
-    for frame in range(1, RELEASE_FRAMES + 2):
+    world = physics.DropWorld(scene, bodies, passive, cfg)
+    world.start(kept, [])
+    for frame in range(2, RELEASE_FRAMES + 2):
         scene.frame_set(frame)
     moved = np.array([np.linalg.norm(np.array(o.matrix_world)[:3, 3] - poses[i][:3, 3]) for i, o in zip(poses, kept)])
-    compat.rigid_body_world_remove(scene)
+    world.close()
     return {"max_mm": round(1000 * float(moved.max()), 1), "p95_mm": round(1000 * float(np.percentile(moved, 95)), 1),
             "over_5mm": int((moved > 0.005).sum())}
 
@@ -271,15 +272,15 @@ def blenderproc_loop(config_dict: dict) -> dict:
     for obj in objects:
         physics.add_hull_proxy(obj)
     cfg = config.physics.model_copy(update={"fps": fps, "substeps_per_frame": loop["substeps_per_frame"],
-                                            "solver_iterations": loop["solver_iterations"], "deactivation": False})
-    world = physics.build_world(scene, objects, [], bodies, passive, cfg, int(loop["max_s"] * fps))
-    world.use_split_impulse = False
+                                            "solver_iterations": loop["solver_iterations"], "deactivation": False,
+                                            "max_frames": int(loop["max_s"] * fps)})
+    drop_world = physics.DropWorld(scene, bodies, passive, cfg)
+    drop_world.start(objects, []).use_split_impulse = False
 
     def poses() -> np.ndarray:
         return np.array([np.array(o.matrix_world) for o in objects])
 
-    frame, check_s = 1, loop["first_check_s"]
-    scene.frame_set(frame)
+    frame, check_s = 1, loop["first_check_s"]  # start() left the scene at frame 1
     while True:
         check = int(check_s * fps)
         for frame in range(frame + 1, check + 1):
@@ -293,7 +294,7 @@ def blenderproc_loop(config_dict: dict) -> dict:
         if stopped or check_s + loop["check_every_s"] >= loop["max_s"]:
             break
         check_s += loop["check_every_s"]
-    compat.rigid_body_world_remove(scene)
+    drop_world.close()
     seconds, cpu = time.perf_counter() - started, time.process_time() - cpu_started
 
     outside = sum(backend.outside_bin_reason(pose[:3, 3], recipe) is not None for pose in now)

@@ -223,21 +223,6 @@ def _configure_world(scene, world, cfg: PhysicsConfig, frames: int) -> None:
     world.point_cache.frame_end = frames + 1
 
 
-def build_world(scene, dynamic: list, frozen: list, bodies: dict, passive: dict, cfg: PhysicsConfig, frames: int):
-    """A rigid-body world of ``dynamic`` (active) and ``frozen`` objects (passive, with their body
-    parameters) and ``passive`` ones (object -> collision shape), from their current poses, for
-    ``frames`` frames at the config's rate; returns it."""
-    world = compat.rigid_body_world_add(scene)
-    _configure_world(scene, world, cfg, frames)
-    for obj, shape in passive.items():
-        _setup_body(world, obj, "PASSIVE", shape, cfg)
-    for obj in frozen:
-        _add_object(world, obj, "PASSIVE", cfg, bodies[obj.name])
-    for obj in dynamic:
-        _add_object(world, obj, "ACTIVE", cfg, bodies[obj.name])
-    return world
-
-
 class DropWorld:
     """One rigid-body world for the runs of a drop (its waves and their tails). Adding and removing
     a world costs about half a second with a hundred bodies (Blender re-evaluates the whole
