@@ -64,7 +64,7 @@ def case_config(case: str, tmp: Path) -> dict:
 
 
 def clipping(dataset: Path) -> dict:
-    from generator.writers.images import read_instance_png, read_rgb_png
+    from generator.io.images import read_instance_png, read_rgb_png
 
     white, clipped = [], []
     for rgb_path in sorted(dataset.glob("scenes/*/rgb_*.png")):

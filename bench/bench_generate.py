@@ -113,7 +113,7 @@ def main() -> None:
     from generator import pipeline
     from generator.blender import backend
     from generator.library import resolve
-    from generator.writers.images import read_rgb_png
+    from generator.io.images import read_rgb_png
 
     config = validate(bench_config, "bench")
     library = resolve(config, "bench")

@@ -26,8 +26,8 @@ from scipy.spatial.transform import Rotation
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from generator.labels.superquadric_fit import fit_mesh, fit_superquadric  # noqa: E402
-from generator.labels.superquadrics import Superquadric  # noqa: E402
+from generator.geometry.superquadric_fit import fit_mesh, fit_superquadric  # noqa: E402
+from generator.geometry.superquadrics import Superquadric  # noqa: E402
 
 
 def random_case(seed: int) -> tuple[Superquadric, np.ndarray]:
@@ -58,8 +58,9 @@ def main() -> None:
               "surface_error_max_mm": round(1000 * max(errors), 3)}
 
     if not args.skip_ycb:
-        from generator import meshes, object_geometry
-        from generator.template_schema import shipped_templates
+        from generator.geometry import meshes
+        from generator.library import object_geometry
+        from generator.library.templates import shipped_templates
 
         total, worst = 0.0, ("", 0.0)
         classes = [t for t in shipped_templates().values() if t.mesh is not None]

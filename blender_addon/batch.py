@@ -16,7 +16,7 @@ import bpy
 import yaml
 
 from generator.paths import REPO_ROOT
-from generator.writers import layout
+from generator.io import dataset_files
 
 
 def command(config_file: Path, out_dir: Path) -> list[str]:
@@ -45,10 +45,10 @@ class BatchJob:
                                         stdout=subprocess.DEVNULL, stderr=self.log)
 
     def done_scenes(self) -> int:
-        scenes = self.out_dir / layout.SCENES
+        scenes = self.out_dir / dataset_files.SCENES
         if not scenes.is_dir():
             return 0
-        return sum(1 for p in scenes.iterdir() if p.is_dir() and not p.name.endswith(layout.PARTIAL_SUFFIX))
+        return sum(1 for p in scenes.iterdir() if p.is_dir() and not p.name.endswith(dataset_files.PARTIAL_SUFFIX))
 
     def finished(self) -> bool:
         return self.process.poll() is not None

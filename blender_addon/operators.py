@@ -11,15 +11,15 @@ import bpy
 import numpy as np
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 from generator.blender import authoring
 from generator.blender.backend import ROLE_PROPERTY as ROLE
-from generator.camera import intrinsics_from_config
+from generator.geometry.camera import intrinsics_from_config
 from generator.config import load_config
 from generator.library import resolve
 from generator.recipe import sample_scene_recipe, sample_view
-from generator.records import SceneError
-from generator.writers.layout import OutputError
+from generator.backend import SceneError
+from generator.errors import OutputError
 
 from . import schema_props
 from .batch import BatchJob
@@ -132,7 +132,7 @@ class BINSYNTH_OT_preview_labels(bpy.types.Operator):
     bl_label = "Preview labels"
 
     def execute(self, context):
-        from generator.writers.preview import write_previews
+        from generator.exports.preview import write_previews
 
         out = Path(bpy.path.abspath(settings(context).output_dir))
         try:
@@ -161,7 +161,7 @@ class BINSYNTH_OT_save_config(bpy.types.Operator, ExportHelper):
     def execute(self, context):
         import yaml
 
-        from generator.writers import atomic
+        from generator.io import atomic
 
         try:
             config, _ = _resolved(context)  # a config that resolves here resolves headless too
@@ -223,8 +223,8 @@ class BINSYNTH_OT_save_template(bpy.types.Operator, ExportHelper):
     filename_ext = ".blend"
 
     def execute(self, context):
-        from generator.scene_template import description_path
-        from generator.writers import atomic
+        from generator.library.authored_scene import description_path
+        from generator.io import atomic
 
         blend = Path(self.filepath)
         try:

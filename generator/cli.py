@@ -8,11 +8,12 @@ from pathlib import Path
 
 import yaml
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 from generator.config import describe_defaults, load_config
 from generator.library import resolve
-from generator.records import SceneError
-from generator.writers.layout import DatasetError, OutputError, Shard
+from generator.backend import SceneError
+from generator.errors import DatasetError, OutputError
+from generator.io.dataset_files import Shard
 
 
 # commands that read datasets or predictions given to them (they may be damaged or hand-edited)
@@ -139,7 +140,7 @@ def _evaluate_poses(args) -> int:
     from generator.datasets import model_points
     from generator.evaluate.metrics import EvaluationError
     from generator.evaluate.poses import pose_accuracy
-    from generator.writers import atomic
+    from generator.io import atomic
 
     gt = _read_json(args.dataset / "annotations.json", "annotations")
     predictions = _read_json(args.pred, "pose predictions")
@@ -158,12 +159,12 @@ def _export(args) -> int:
     if not (args.dataset / "annotations.json").is_file():
         raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
     if args.format == "metagraspnet":
-        from generator.writers.metagraspnet import export_metagraspnet
+        from generator.exports.metagraspnet import export_metagraspnet
 
         counts = export_metagraspnet(args.dataset, args.out, depth=args.depth)
         print(f"wrote MetaGraspNet: {counts['scenes']} scenes, {counts['images']} images to {args.out}")
         return 0
-    from generator.writers.bop import export_bop
+    from generator.exports.bop import export_bop
 
     counts = export_bop(args.dataset, args.out, depth=args.depth)
     print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
@@ -173,7 +174,7 @@ def _export(args) -> int:
 def _evaluate_grasps(args) -> int:
     from generator.evaluate.metrics import EvaluationError
     from generator.grasps.evaluate import evaluate_grasps, format_grasp_table
-    from generator.writers import atomic
+    from generator.io import atomic
 
     gt = _read_json(args.dataset / "annotations.json", "annotations")
     predictions = _read_json(args.pred, "grasp predictions")
@@ -197,10 +198,11 @@ def _fit(args) -> int:
     import trimesh
     from scipy.spatial.transform import Rotation
 
-    from generator import meshes, object_geometry
-    from generator.labels.superquadric_fit import FitSettings, cached_mesh_fit
-    from generator.template_schema import shipped_templates
-    from generator.writers import atomic
+    from generator.geometry import meshes
+    from generator.library import object_geometry
+    from generator.geometry.superquadric_fit import FitSettings, cached_mesh_fit
+    from generator.library.templates import shipped_templates
+    from generator.io import atomic
 
     shipped = shipped_templates()
     if args.mesh in shipped and shipped[args.mesh].mesh is not None:
@@ -269,7 +271,7 @@ def _ray_submit(args) -> int:
 
 
 def _report(args) -> int:
-    from generator.writers.report import write_report
+    from generator.exports.report import write_report
 
     if not (args.dataset / "annotations.json").is_file():
         raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
@@ -291,7 +293,7 @@ def _validate(args) -> int:
 
 
 def _read_json(path: Path, what: str):
-    from generator.writers.layout import read_json
+    from generator.io.jsonfile import read_json
 
     try:
         return read_json(path)
@@ -309,7 +311,7 @@ def _read_yaml(path: Path, what: str):
 
 
 def _preview(args) -> int:
-    from generator.writers.preview import write_previews
+    from generator.exports.preview import write_previews
 
     coco = _read_json(args.dataset / "annotations.json", "annotations")
     out = args.out or args.dataset / "previews"
@@ -320,7 +322,7 @@ def _preview(args) -> int:
 
 def _evaluate(args) -> int:
     from generator.evaluate.metrics import EvaluationError, evaluate, format_table
-    from generator.writers import atomic
+    from generator.io import atomic
 
     gt = _read_json(args.gt, "ground truth")
     predictions = _read_json(args.pred, "predictions")

@@ -14,18 +14,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_serializer, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_serializer, model_validator
 
-from generator.basics import ConfigError, FloatRange, IntRange
+from generator.errors import ConfigError
+from generator.schema import FloatRange, IntRange, Section
+from generator.sensors.rgb import RgbSensorConfig
 
 # The CC0 world HDRIs that ship inside the bpy wheel (datafiles/studiolights/world).
-MAX_OBJECTS = 999  # annotation ids are image_id * 1000 + instance_id (writers/coco.py)
+MAX_OBJECTS = 999  # annotation ids are image_id * 1000 + instance_id (annotations/coco.py)
 HDRI_NAMES = ("city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset")
-
-
-class Section(BaseModel):
-    # NaN and infinities pass every bound check silently (NaN > 0 is False), so no field takes them
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class DatasetConfig(Section):
@@ -76,7 +73,7 @@ class CameraConfig(Section):
             return data
         if not isinstance(data["calibration"], str):
             return data  # the field's own type check reports it
-        from generator.calibration import load_calibration
+        from generator.geometry.calibration import load_calibration
 
         calibration = load_calibration(data["calibration"])
         data = dict(data)
@@ -148,7 +145,7 @@ class BinConfig(Section):
     def _from_klt(cls, data):
         if not isinstance(data, dict) or data.get("klt") is None:
             return data
-        from generator import shapes
+        from generator.geometry import shapes
 
         data = dict(data)
         data["klt"] = str(data["klt"])  # YAML reads `klt: 6147` as a number
@@ -471,28 +468,6 @@ class DepthSensorConfig(Section):
         return self
 
 
-class RgbSensorConfig(Section):
-    """The colour camera's lens and sensor (docs/labels.md, "Lens distortion"); defaults of the noise
-    after a Sony Pregius-class machine-vision sensor."""
-
-    distortion: tuple[float, float, float, float, float] = Field(
-        (0.0, 0.0, 0.0, 0.0, 0.0), description="Brown-Conrady coefficients k1 k2 p1 p2 k3 (OpenCV order); every "
-                                               "label is distorted with them")
-    noise: bool = Field(False, description="shot and read noise in linear light before quantisation")
-    full_well_e: float = Field(10500.0, gt=0, le=1e7, description="electrons at the clipping level (shot noise: "
-                                                                  "Poisson in electrons)")
-    read_noise_e: float = Field(2.5, ge=0, le=1000, description="Gaussian read noise sigma in electrons")
-    vignetting: float = Field(0.0, ge=0, lt=1, description="light lost in the image corners (cos^4-like fall-off "
-                                                           "scaled to this share at the corner); 0 = off")
-    white_balance_error: float = Field(0.0, ge=0, lt=1, description="per image, red and blue gains off by up to "
-                                                                    "this share; 0 = off")
-
-    @property
-    def ideal(self) -> bool:
-        """True when the sensor adds nothing to the exposed light (the default)."""
-        return not (self.noise or self.vignetting or self.white_balance_error)
-
-
 class SensorConfig(Section):
     depth: DepthSensorConfig = DepthSensorConfig()
     rgb: RgbSensorConfig = RgbSensorConfig()
@@ -518,7 +493,7 @@ class Config(Section):
         path = camera.get("calibration") if isinstance(camera, dict) else None
         if not isinstance(path, str):
             return data
-        from generator.calibration import load_calibration
+        from generator.geometry.calibration import load_calibration
 
         distortion = load_calibration(path).brown_conrady()
         if not any(distortion):
@@ -540,8 +515,8 @@ class Config(Section):
                              "camera.view_transform standard")
         if not any(self.sensor.rgb.distortion) and self.sensor.depth.model != "stereo":
             return self
-        from generator.camera import intrinsics_from_config
-        from generator.lens import lens_for
+        from generator.geometry.camera import intrinsics_from_config
+        from generator.geometry.lens import lens_for
 
         camera = intrinsics_from_config(self.camera)
         lens = lens_for(camera, self.sensor.rgb.distortion)  # refuses a lens that folds back; None for a pinhole

@@ -9,20 +9,22 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 from generator.config import validate
 from generator.library import resolve
-from generator.writers import layout
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
-from generator.writers.layout import DatasetError
+from generator.io import dataset_files
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.errors import DatasetError
+from generator.io.jsonfile import read_json
+from generator.reader import load_dataset_config
 
 BLANK_RGB_SPREAD = 2  # an RGB view whose pixel values span at most this is blank (a failed render)
 
 
 def _run(shard_dir: Path) -> dict:
-    run = layout.read_run(shard_dir)
+    run = dataset_files.read_run(shard_dir)
     if run is None:
-        raise DatasetError(f"{shard_dir}: not a binsynth dataset ({layout.RUN} missing or unreadable)")
+        raise DatasetError(f"{shard_dir}: not a binsynth dataset ({dataset_files.RUN} missing or unreadable)")
     return run
 
 
@@ -57,8 +59,8 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
     owner: dict[int, Path] = {}
     duplicates = []
     for shard_dir in shard_dirs:
-        for scene_dir in sorted((shard_dir / layout.SCENES).glob("[0-9]" * 6)):
-            if not (scene_dir / layout.SCENE_RECORD).is_file():
+        for scene_dir in sorted((shard_dir / dataset_files.SCENES).glob("[0-9]" * 6)):
+            if not (scene_dir / dataset_files.SCENE_RECORD).is_file():
                 continue
             scene_id = int(scene_dir.name)
             if scene_id in owner:
@@ -67,24 +69,24 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
     if duplicates:
         raise DatasetError(f"scenes {sorted(set(duplicates))[:10]} appear in more than one shard")
     try:
-        config = validate(first["config"], str(shard_dirs[0] / layout.RUN))
-        library = resolve(config, str(shard_dirs[0] / layout.RUN))
+        config = validate(first["config"], str(shard_dirs[0] / dataset_files.RUN))
+        library = resolve(config, str(shard_dirs[0] / dataset_files.RUN))
     except ConfigError as exc:
         raise DatasetError(str(exc)) from None
     missing = sorted(set(range(config.dataset.scenes)) - set(owner))
-    records = [layout.read_scene_record(owner[i], i) for i in sorted(owner)]
+    records = [dataset_files.read_scene_record(owner[i], i) for i in sorted(owner)]
     for image in (im for record in records for im in record["images"]):
         record_files(owner[image["scene_id"]], image)  # a record naming a file outside its shard is not merged
 
-    merged_shard = layout.Shard(0, 1)
-    run = layout.run_record(first["config"], merged_shard, first["binsynth_version"])
-    layout.prepare_output_dir(out, overwrite=False, run=run)
+    merged_shard = dataset_files.Shard(0, 1)
+    run = dataset_files.run_record(first["config"], merged_shard, first["binsynth_version"])
+    dataset_files.prepare_output_dir(out, overwrite=False, run=run)
     for scene_id in sorted(owner):
-        name = layout.scene_dir_name(scene_id)
-        _link_or_copy_tree(owner[scene_id] / layout.SCENES / name, out / layout.SCENES / name)
-    shutil.copy2(shard_dirs[0] / layout.CONFIG, out / layout.CONFIG)
-    blender = layout.read_json(shard_dirs[0] / layout.MANIFEST).get("blender_version", "unknown") \
-        if (shard_dirs[0] / layout.MANIFEST).is_file() else "unknown"
+        name = dataset_files.scene_dir_name(scene_id)
+        _link_or_copy_tree(owner[scene_id] / dataset_files.SCENES / name, out / dataset_files.SCENES / name)
+    shutil.copy2(shard_dirs[0] / dataset_files.CONFIG, out / dataset_files.CONFIG)
+    blender = read_json(shard_dirs[0] / dataset_files.MANIFEST).get("blender_version", "unknown") \
+        if (shard_dirs[0] / dataset_files.MANIFEST).is_file() else "unknown"
     pipeline.finalize(out, config, library, records, blender, pipeline.StageTimes(), merged_shard,
                       extra={"merged_from": [str(d) for d in shard_dirs], "missing_scenes": missing})
     return {"scenes": len(owner), "missing": missing}
@@ -92,11 +94,11 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
 
 def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
     """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
-    library = resolve(layout.load_dataset_config(root), str(root / layout.CONFIG))
+    library = resolve(load_dataset_config(root), str(root / dataset_files.CONFIG))
     images = {im["id"]: im for im in coco["images"]}
     objects = {}
     for scene_id in sorted({im["scene_id"] for im in coco["images"]}):
-        for obj in layout.read_scene_record(root, scene_id)["recipe"]["objects"]:
+        for obj in dataset_files.read_scene_record(root, scene_id)["recipe"]["objects"]:
             objects[(scene_id, obj["instance_id"])] = obj
     points = {}
     for ann in coco["annotations"]:
@@ -107,26 +109,26 @@ def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
 
 def record_files(root: Path, image: dict) -> tuple[Path, Path, Path]:
     """(rgb, depth, instance) files of an image record, each checked to lie inside the dataset."""
-    return tuple(layout.dataset_file(root, image.get(key)) for key in ("file_name", "depth_file", "instance_file"))
+    return tuple(dataset_files.dataset_file(root, image.get(key)) for key in ("file_name", "depth_file", "instance_file"))
 
 
 def validate_dataset(root: Path) -> list[str]:
     """Every problem found (files present and decodable, ids consistent, records agreeing, label
     invariants of docs/labels.md); [] if none. A damaged dataset gives problems, never an exception."""
     problems: list[str] = []
-    for name in (layout.MARKER, layout.RUN, layout.CONFIG, layout.MANIFEST, layout.ANNOTATIONS):
+    for name in (dataset_files.MARKER, dataset_files.RUN, dataset_files.CONFIG, dataset_files.MANIFEST, dataset_files.ANNOTATIONS):
         if not (root / name).is_file():
             problems.append(f"{name}: missing")
     try:
-        coco = layout.read_json(root / layout.ANNOTATIONS)
+        coco = read_json(root / dataset_files.ANNOTATIONS)
         images = {im["id"]: im for im in coco["images"]}
         annotations = list(coco["annotations"])
         categories = {c["id"] for c in coco["categories"]}
     except DatasetError as exc:
         return problems + [str(exc)]
     except (KeyError, TypeError) as exc:
-        return problems + [f"{layout.ANNOTATIONS}: not a COCO dataset ({type(exc).__name__}: {exc})"]
-    for partial in (root / layout.SCENES).glob("*" + layout.PARTIAL_SUFFIX):
+        return problems + [f"{dataset_files.ANNOTATIONS}: not a COCO dataset ({type(exc).__name__}: {exc})"]
+    for partial in (root / dataset_files.SCENES).glob("*" + dataset_files.PARTIAL_SUFFIX):
         problems.append(f"{partial.relative_to(root)}: unfinished scene left behind")
     if len(images) != len(coco["images"]):
         problems.append("images: duplicate ids")
@@ -160,20 +162,20 @@ def validate_dataset(root: Path) -> list[str]:
         except DatasetError as exc:
             problems.append(f"scene {scene_id}: {exc}")
         except (KeyError, TypeError, ValueError) as exc:
-            problems.append(f"scene {scene_id}: malformed {layout.SCENE_RECORD} ({type(exc).__name__}: {exc})")
+            problems.append(f"scene {scene_id}: malformed {dataset_files.SCENE_RECORD} ({type(exc).__name__}: {exc})")
     return problems
 
 
 def _check_scene_record(root: Path, scene_id: int, images: dict, by_image: dict) -> list[str]:
     """The scene record agrees with annotations.json, its poses are finite rigid transforms."""
-    record = layout.read_scene_record(root, scene_id)
+    record = dataset_files.read_scene_record(root, scene_id)
     problems = []
     listed = {im["id"]: im for im in record["images"]}
     if listed != {i: im for i, im in images.items() if im["scene_id"] == scene_id}:
-        problems.append(f"scene {scene_id}: images differ between {layout.SCENE_RECORD} and {layout.ANNOTATIONS}")
+        problems.append(f"scene {scene_id}: images differ between {dataset_files.SCENE_RECORD} and {dataset_files.ANNOTATIONS}")
     in_coco = {a["id"]: a for i in listed for a in by_image.get(i, [])}
     if {a["id"]: a for a in record["annotations"]} != in_coco:
-        problems.append(f"scene {scene_id}: annotations differ between {layout.SCENE_RECORD} and {layout.ANNOTATIONS}")
+        problems.append(f"scene {scene_id}: annotations differ between {dataset_files.SCENE_RECORD} and {dataset_files.ANNOTATIONS}")
     for obj in record["objects"]:
         T = np.asarray(obj["T_world_from_object"], dtype=float)
         if T.shape != (4, 4) or not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5):
@@ -186,7 +188,7 @@ def _check_sensor_files(root: Path, image: dict, label: str, shape: tuple[int, i
     problems = []
     try:
         if "sensor_depth_file" in image:
-            measured = read_depth_exr(layout.dataset_file(root, image["sensor_depth_file"]))
+            measured = read_depth_exr(dataset_files.dataset_file(root, image["sensor_depth_file"]))
             if measured.shape != shape:
                 problems.append(f"{label}: sensor depth is not {shape[1]}x{shape[0]}")
             elif not np.isfinite(measured).all() or (measured < 0).any():
@@ -194,7 +196,7 @@ def _check_sensor_files(root: Path, image: dict, label: str, shape: tuple[int, i
         infrared = image.get("sensor", {}).get("infrared")  # the pair's own (pinhole) camera
         pair_shape = (infrared["height"], infrared["width"]) if infrared else shape
         for name in image.get("infrared_files", []):
-            if read_rgb_png(layout.dataset_file(root, name)).shape[:2] != pair_shape:
+            if read_rgb_png(dataset_files.dataset_file(root, name)).shape[:2] != pair_shape:
                 problems.append(f"{label}: infrared view {name} is not {pair_shape[1]}x{pair_shape[0]}")
     except DatasetError as exc:
         problems.append(f"{label}: {exc}")

@@ -26,12 +26,14 @@ from generator.labels.annotate import SceneObject, ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.layout import DIFFICULTY_EMPTY
 from generator.labels.masks import view_masks
-from generator.lens import Lens, lens_for
+from generator.geometry.lens import Lens, lens_for
 from generator.library import Library
 from generator.recipe import SceneRecipe, sample_scene_recipe
-from generator.records import PhysicsResult, RenderedView, SceneSkippedWarning, UnsettledScene, rounded
+from generator.backend import PhysicsResult, RenderedView, SceneSkippedWarning, UnsettledScene
+from generator.io.jsonfile import rounded
 from generator.sensors import depth as depth_sensor, stereo
-from generator.writers import atomic, coco, images, layout, order
+from generator.io import atomic, images, dataset_files
+from generator.annotations import coco, order
 
 SENSOR_STREAM = 11  # the depth sensor draws from rng([seed, scene, view, 11]): nothing else moves
 # Material families (recipe.FINISHES) a depth sensor sees through, and those that mirror its light.
@@ -154,7 +156,7 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
                        depth=rendered.depth, lens=lens)
     labels = label_view(rendered.instance_map, rendered.depth, masks, objects, view.intrinsics.K,
                         view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels, dist)
-    files = layout.view_files(recipe.scene_id, view.view_id)
+    files = dataset_files.view_files(recipe.scene_id, view.view_id)
     image = coco.image_record(recipe, view, files, labels, rendered.exposure_ev, config.camera.view_transform,
                               config.sensor, _infrared_camera(rendered, view))
     grasp_record = grasp_summaries = None
@@ -217,14 +219,14 @@ def _write_skipped_scene(recipe: SceneRecipe, exc: UnsettledScene, scenes_root: 
     """A scene whose pile would not settle: a finished scene directory with no views, whose record
     says why (so a resumed run keeps it, merge and validate see a complete scene, and the
     manifest reports it)."""
-    final_dir = scenes_root / layout.scene_dir_name(recipe.scene_id)
-    partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
+    final_dir = scenes_root / dataset_files.scene_dir_name(recipe.scene_id)
+    partial = final_dir.with_name(final_dir.name + dataset_files.PARTIAL_SUFFIX)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
     times.physics += exc.seconds
-    atomic.write_json(partial / layout.SCENE_TIMING, {"build_s": 0.0, "physics_s": round(exc.seconds, 4),
+    atomic.write_json(partial / dataset_files.SCENE_TIMING, {"build_s": 0.0, "physics_s": round(exc.seconds, 4),
                                                       "render_s_per_view": [], "labels_s_per_view": []})
-    atomic.write_json(partial / layout.SCENE_RECORD, {
+    atomic.write_json(partial / dataset_files.SCENE_RECORD, {
         "scene_id": recipe.scene_id, "recipe": recipe.to_dict(), "skipped": str(exc), "objects": [], "removed": [],
         "physics": {"waves": exc.waves}, "images": [], "annotations": []})
     atomic.fsync_dir(partial)
@@ -237,8 +239,8 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     """Render and label the recipe's views of a dropped scene; the scene directory appears under
     its final name only when complete."""
     scene_id = recipe.scene_id
-    final_dir = scenes_root / layout.scene_dir_name(scene_id)
-    partial = final_dir.with_name(final_dir.name + layout.PARTIAL_SUFFIX)
+    final_dir = scenes_root / dataset_files.scene_dir_name(scene_id)
+    partial = final_dir.with_name(final_dir.name + dataset_files.PARTIAL_SUFFIX)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
     times.scene_build += build_s
@@ -261,14 +263,14 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
 
     start = time.perf_counter()
     # Timings vary from run to run, so they live apart from the deterministic scene record.
-    atomic.write_json(partial / layout.SCENE_TIMING, {
+    atomic.write_json(partial / dataset_files.SCENE_TIMING, {
         "build_s": round(build_s, 4), "physics_s": round(physics.seconds, 4),
         "render_s_per_view": [round(t, 4) for t in times.render_per_view[first_view:]],
         "labels_s_per_view": [round(t, 4) for t in times.labels_per_view[first_view:]],
     })
     if grasps is not None:
         atomic.write_json(partial / grasp_labels.SCENE_FILE, grasp_labels.scene_file_record(scene_id, grasps))
-    atomic.write_json(partial / layout.SCENE_RECORD,
+    atomic.write_json(partial / dataset_files.SCENE_RECORD,
                       _scene_record(recipe, physics, gravity, image_records, annotation_records,
                                     grasp_labels.scene_summary(scene_id, grasps) if grasps is not None else None))
     atomic.fsync_dir(partial)
@@ -279,7 +281,7 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
 
 
 def generate(config: Config, library: Library, out_dir: Path, *, backend, overwrite: bool = False,
-             shard: layout.Shard = layout.Shard(0, 1), workers: int = 1,
+             shard: dataset_files.Shard = dataset_files.Shard(0, 1), workers: int = 1,
              on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
     """Generate the scenes of ``shard`` of the dataset described by ``config`` (resolved to
     ``library``) into ``out_dir``.
@@ -294,13 +296,13 @@ def generate(config: Config, library: Library, out_dir: Path, *, backend, overwr
     out_dir = Path(out_dir)
     times = StageTimes()
     start = time.perf_counter()
-    run = layout.run_record(config.to_dict(), shard, generator.__version__)
-    layout.prepare_output_dir(out_dir, overwrite, run)
-    atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
+    run = dataset_files.run_record(config.to_dict(), shard, generator.__version__)
+    dataset_files.prepare_output_dir(out_dir, overwrite, run)
+    atomic.write_text(out_dir / dataset_files.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
     scene_ids = shard.scene_ids(config.dataset.scenes)
     todo = []
     for scene_id in scene_ids:
-        if not layout.scene_complete(out_dir, scene_id):
+        if not dataset_files.scene_complete(out_dir, scene_id):
             todo.append(scene_id)
         elif on_view:
             for view_id in range(config.dataset.views_per_scene):
@@ -315,7 +317,7 @@ def generate(config: Config, library: Library, out_dir: Path, *, backend, overwr
         blender_version = backend.blender_version()
 
     start = time.perf_counter()
-    records = [layout.read_scene_record(out_dir, i) for i in scene_ids]
+    records = [dataset_files.read_scene_record(out_dir, i) for i in scene_ids]
     summary = finalize(out_dir, config, library, records, blender_version, times, shard)
     times.writing += time.perf_counter() - start
     return summary
@@ -327,13 +329,13 @@ def generate_open_scene(config: Config, library: Library, recipe: SceneRecipe, s
     scene) as a one-scene dataset: the same writers and layout as ``generate``."""
     out_dir = Path(out_dir)
     times = StageTimes()
-    shard = layout.Shard(0, 1)
-    layout.prepare_output_dir(out_dir, overwrite, layout.run_record(config.to_dict(), shard, generator.__version__))
-    atomic.write_text(out_dir / layout.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
+    shard = dataset_files.Shard(0, 1)
+    dataset_files.prepare_output_dir(out_dir, overwrite, dataset_files.run_record(config.to_dict(), shard, generator.__version__))
+    atomic.write_text(out_dir / dataset_files.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
-        _write_scene(recipe, scene, physics, 0.0, config, library, backend, out_dir / layout.SCENES, scratch, times,
+        _write_scene(recipe, scene, physics, 0.0, config, library, backend, out_dir / dataset_files.SCENES, scratch, times,
                      None)
-    return finalize(out_dir, config, library, [layout.read_scene_record(out_dir, recipe.scene_id)],
+    return finalize(out_dir, config, library, [dataset_files.read_scene_record(out_dir, recipe.scene_id)],
                     backend.blender_version(), times, shard)
 
 
@@ -342,18 +344,18 @@ def generate_scenes(config: Config, library: Library, backend, out_dir: Path, sc
     """Generate the given scenes into a prepared output directory (one backend, in this process)."""
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:
         for scene_id in scene_ids:
-            _generate_scene(scene_id, config, library, backend, out_dir / layout.SCENES, scratch, times, on_view)
+            _generate_scene(scene_id, config, library, backend, out_dir / dataset_files.SCENES, scratch, times, on_view)
 
 
 def finalize(out_dir: Path, config: Config, library: Library, records: list[dict], blender_version: str,
-             times: StageTimes, shard: layout.Shard, extra: dict | None = None) -> GenerationSummary:
+             times: StageTimes, shard: dataset_files.Shard, extra: dict | None = None) -> GenerationSummary:
     """Write annotations.json and manifest.json from the scenes' own records (generate and merge)."""
     images = [im for r in records for im in r["images"]]
     annotations = [a for r in records for a in r["annotations"]]
     removed = sum(len(r["removed"]) for r in records)
     info = {"description": "binsynth synthetic bin-picking dataset", "version": generator.__version__,
             "seed": config.dataset.seed}
-    atomic.write_json(out_dir / layout.ANNOTATIONS,
+    atomic.write_json(out_dir / dataset_files.ANNOTATIONS,
                       coco.dataset(images, annotations, info, coco.categories(library, sorted(config.objects.classes))))
     manifest = _manifest(config, blender_version, times, removed)
     manifest.update({"scenes": len(records), "views": len(images), "shard": shard.text(),
@@ -362,7 +364,7 @@ def finalize(out_dir: Path, config: Config, library: Library, records: list[dict
     manifest["difficulty"] = _difficulty_report(config, [r["recipe"]["target_difficulty"] for r in records],
                                                 [im["difficulty"] for im in images])
     manifest.update(extra or {})
-    atomic.write_json(out_dir / layout.MANIFEST, manifest)
+    atomic.write_json(out_dir / dataset_files.MANIFEST, manifest)
     return GenerationSummary(out_dir, len(records), len(images), len(annotations), removed, times)
 
 

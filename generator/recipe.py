@@ -12,14 +12,15 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import trimesh
 
-from generator import shapes
-from generator.basics import ConfigError, Vector3
-from generator.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
+from generator.geometry import shapes
+from generator.errors import ConfigError
+from generator.schema import Vector3
+from generator.geometry.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
 from generator.config import MAX_OBJECTS, Config
 from generator.library import Library
-from generator.records import rounded
-from generator.scene_template import SceneTemplate
-from generator.template_schema import ObjectTemplate
+from generator.io.jsonfile import rounded
+from generator.library.authored_scene import AuthoredScene
+from generator.library.templates import ObjectTemplate
 
 
 @dataclass(frozen=True)
@@ -33,20 +34,17 @@ class BinParams:
     corner_radius_m: float
     color: tuple[float, float, float]
     roughness: float
-    template_blend: str | None = None  # an authored scene (generator.scene_template) replaces the procedural bin
-    klt: str | None = None  # a VDA KLT (generator.shapes.klt_mesh) of the size above, in place of the plain container
+    template_blend: str | None = None  # an authored scene (generator.library.authored_scene) replaces the procedural bin
+    klt: str | None = None  # a VDA KLT (generator.geometry.shapes.klt_mesh) of the size above, in place of the plain container
     # the scene's bin and table surfaces, drawn with the finishes (sample_surfaces)
     surface: MaterialParams | None = None
     table_surface: MaterialParams | None = None
     # that scene's description, from the library (not part of the recipe's record: the path is)
-    scene_template: SceneTemplate | None = field(default=None, compare=False, repr=False)
-
-    def template(self) -> SceneTemplate | None:
-        return self.scene_template
+    authored_scene: AuthoredScene | None = field(default=None, compare=False, repr=False)
 
     def mesh(self):
         if self.template_blend:
-            return self.template().bin_mesh()
+            return self.authored_scene.bin_mesh()
         build = shapes.klt_mesh if self.klt else shapes.bin_mesh
         return build(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
                      self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
@@ -58,20 +56,20 @@ class BinParams:
         return self.outer_length_m, self.outer_width_m
 
     def centre_xy(self) -> tuple[float, float]:
-        return self.template().centre_xy() if self.template_blend else (0.0, 0.0)
+        return self.authored_scene.centre_xy() if self.template_blend else (0.0, 0.0)
 
     def rim_z(self) -> float:
-        return self.template().rim_z() if self.template_blend else self.height_m
+        return self.authored_scene.rim_z() if self.template_blend else self.height_m
 
     def floor_z(self) -> float:
         """Height of the inner floor's top."""
-        return self.template().floor_z() if self.template_blend else self.floor_thickness_m
+        return self.authored_scene.floor_z() if self.template_blend else self.floor_thickness_m
 
     def inner_rim_half_extents(self) -> tuple[float, float]:
         """Half extents (x, y) of the opening at the rim, around centre_xy: what counts as inside the bin
-        (an authored bin's whole footprint: its own shape decides, ``SceneTemplate.holds``)."""
+        (an authored bin's whole footprint: its own shape decides, ``AuthoredScene.holds``)."""
         if self.template_blend:
-            return self.template().footprint_half_extents()
+            return self.authored_scene.footprint_half_extents()
         length, width = self._wall_footprint()
         return length / 2 - self.wall_thickness_m, width / 2 - self.wall_thickness_m
 
@@ -83,7 +81,7 @@ class BinParams:
     def inner_floor_half_extents(self) -> tuple[float, float]:
         """Half extents (x, y) of the floor (around centre_xy) that objects are spawned over."""
         if self.template_blend:
-            return self.template().spawn_half_extents()
+            return self.authored_scene.spawn_half_extents()
         return shapes.bin_inner_floor_half_extents(*self._wall_footprint(), self.height_m,
                                                    self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)
 
@@ -380,7 +378,7 @@ class SceneRecipe:
 
     def to_dict(self) -> dict:
         data = asdict(self)
-        del data["bin"]["scene_template"]
+        del data["bin"]["authored_scene"]
         if not self.distractors:  # without distractors, scene records stay as they were
             del data["distractors"]
         for view, view_data in zip(self.views, data["views"]):
@@ -531,7 +529,7 @@ def sample_view(config: Config, bin_params: BinParams, rng: np.random.Generator,
 
 
 def _bin_params(config: Config, library: Library) -> BinParams:
-    return BinParams(**config.bin.model_dump(), scene_template=library.scene_template)
+    return BinParams(**config.bin.model_dump(), authored_scene=library.authored_scene)
 
 
 def _spawn_gap(config: Config, target: int | None) -> float:
@@ -650,7 +648,7 @@ def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> Scen
     bin_params = replace(bin_params, **sample_surfaces(config, table_color, appearance))
     lighting = sample_lighting(config, lighting, bin_params, appearance)
 
-    template = bin_params.template()
+    template = bin_params.authored_scene
     if template is not None and template.cameras:  # the authored camera rig replaces the sampled viewpoints
         views = [View(view_id, intrinsics_from_config(config.camera), template.cameras[view_id % len(template.cameras)])
                  for view_id in range(config.dataset.views_per_scene)]

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-from generator.writers.layout import OutputError
+from generator.errors import OutputError
 
 PROGRESS_PREFIX = "binsynth-view "
 

@@ -17,7 +17,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from generator import meshes  # noqa: E402
+from generator.geometry import meshes  # noqa: E402
 from generator.paths import TEMPLATES_DIR  # noqa: E402
 
 # id: (kind, supercategory, palette, pattern, pattern palette, pattern scale, roughness, metallic)

@@ -22,7 +22,7 @@ from generator import pipeline  # noqa: E402
 from generator.blender import backend  # noqa: E402
 from generator.config import load_config  # noqa: E402
 from generator.library import resolve  # noqa: E402
-from generator.writers.images import read_depth_exr, read_rgb_png  # noqa: E402
+from generator.io.images import read_depth_exr, read_rgb_png  # noqa: E402
 
 PANEL = (256, 192)  # each panel, pixels
 

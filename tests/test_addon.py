@@ -188,13 +188,13 @@ def test_batch_cancel_stops_the_process_and_keeps_a_resumable_output(addon, tmp_
     # the same run can resume: its run record matches the saved config, finished scenes are whole
     import generator
     from generator.config import load_config
-    from generator.writers import layout
+    from generator.io import dataset_files
 
-    finished = [d for d in (out / "scenes").iterdir() if not d.name.endswith(layout.PARTIAL_SUFFIX)]
+    finished = [d for d in (out / "scenes").iterdir() if not d.name.endswith(dataset_files.PARTIAL_SUFFIX)]
     assert finished and all((d / "scene.json").is_file() for d in finished)
-    run = layout.run_record(load_config(out / "config.yaml").to_dict(), layout.Shard(0, 1), generator.__version__)
-    layout.prepare_output_dir(out, False, run)  # refuses (raises) an output of another run
-    assert not list((out / "scenes").glob("*" + layout.PARTIAL_SUFFIX))
+    run = dataset_files.run_record(load_config(out / "config.yaml").to_dict(), dataset_files.Shard(0, 1), generator.__version__)
+    dataset_files.prepare_output_dir(out, False, run)  # refuses (raises) an output of another run
+    assert not list((out / "scenes").glob("*" + dataset_files.PARTIAL_SUFFIX))
     assert sorted((out / "scenes").iterdir()) == sorted(finished)
 
 
@@ -222,9 +222,9 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
     """Model a bin off-centre in the open scene, tag it, a spawn volume and a rig camera in the
     panel, save the template; a headless run then drops into that bin and renders from that camera."""
     module, config = addon
-    from generator import shapes
+    from generator.geometry import shapes
     from generator.config import validate
-    from generator.scene_template import load_scene_template
+    from generator.library.authored_scene import load_authored_scene
 
     tray = shapes.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 1.0, 0.02)
     mesh = bpy.data.meshes.new("my_tray")
@@ -244,7 +244,7 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
         assert bpy.ops.binsynth.tag_selected(role=role) == {"FINISHED"}
     blend = tmp_path / "my_cell.blend"
     assert bpy.ops.binsynth.save_template(filepath=str(blend)) == {"FINISHED"}
-    template = load_scene_template(str(blend))
+    template = load_authored_scene(str(blend))
     assert template.centre_xy() == pytest.approx((0.4, -0.1), abs=1e-6)
     assert template.floor_z() == pytest.approx(0.008, abs=1e-6)
     assert bpy.context.scene.binsynth.bin.template_blend == str(blend)
@@ -274,7 +274,7 @@ def test_an_authored_table_collides_and_authored_lights_replace_binsynths(addon,
     """A tagged table inside the tray, as a shelf, holds the dropped objects at its height (the
     tray's floor lies 5 cm lower); with a tagged light the scene keeps its own lights and world."""
     module, config = addon
-    from generator import shapes
+    from generator.geometry import shapes
     from generator.blender import backend
     from generator.config import validate
     from generator.library import resolve

@@ -10,7 +10,7 @@ import pytest
 
 from generator import exposure
 from generator.config import validate
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from tests.conftest import TINY_CONFIG, generate_dataset
 
 # One scene, two views; lit brightly enough that a fixed EV 0 clips (as the demo did).
@@ -184,7 +184,7 @@ def write_textured_box(folder: Path, kind: str) -> Path:
 def test_repair_keeps_texture_coordinates_with_their_faces(tmp_path):
     import trimesh
 
-    from generator import meshes
+    from generator.geometry import meshes
 
     vertices, faces, uvs, _, _ = _box_with_face_corners()
     material = trimesh.visual.material.SimpleMaterial(image=_band_texture())
@@ -260,7 +260,7 @@ def test_textured_mesh_renders_its_colours_where_pose_and_k_put_them(tmp_path, k
 def test_klt_has_its_size_closed_pieces_open_handles_and_exact_inner_walls(name):
     import trimesh
 
-    from generator import shapes
+    from generator.geometry import shapes
     from generator.recipe import BinParams
 
     config = validate({"bin": {"klt": name}}, "klt")
@@ -392,7 +392,7 @@ def test_ring_light_follows_the_camera_and_finishes_reach_the_shader(tmp_path):
 
 
 def test_a_ycb_download_folder_gives_textured_classes(tmp_path):
-    from generator import meshes
+    from generator.geometry import meshes
     from generator.library import resolve
 
     obj = write_textured_box(tmp_path, "obj")

@@ -81,7 +81,7 @@ def _module_state() -> dict[str, str]:
 def test_reading_and_resolving_configs_changes_no_module_state(tmp_path):
     import trimesh
 
-    from generator.basics import ConfigError
+    from generator.errors import ConfigError
     from generator.config import Config, validate
     from generator.library import resolve
     from generator.recipe import sample_scene_recipe
@@ -106,7 +106,7 @@ class FlatBackend:
     the label code's own z-buffer (depth, instance map, grey shading by depth)."""
 
     def build_and_drop(self, recipe, config, library):
-        from generator.records import PhysicsResult
+        from generator.backend import PhysicsResult
 
         poses, spacing = {}, 0.11
         for k, inst in enumerate(recipe.objects):
@@ -122,8 +122,8 @@ class FlatBackend:
         return None, PhysicsResult(poses, [], [{"wave": 0, "frames": 0, "settled": True}], 0.0), 0.0
 
     def render_views(self, scene, recipe, config, scratch_dir):
-        from generator.labels.raster import rasterize_depth, to_camera
-        from generator.records import RenderedView
+        from generator.geometry.raster import rasterize_depth, to_camera
+        from generator.backend import RenderedView
 
         for view in recipe.views:
             w, h, K = view.intrinsics.width, view.intrinsics.height, view.intrinsics.K
@@ -148,7 +148,7 @@ def test_the_pipeline_runs_on_a_backend_without_blender(tmp_path):
     from generator.config import validate
     from generator.datasets import validate_dataset
     from generator.library import resolve
-    from generator.writers.images import read_instance_png
+    from generator.io.images import read_instance_png
 
     config = validate({"dataset": {"scenes": 2, "views_per_scene": 2, "seed": 3, "min_visible_pixels": 10},
                        "camera": {"width": 96, "height": 72, "elevation_deg": [80, 90]},

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from generator.calibration import load_calibration
-from generator.camera import CalibratedIntrinsics, Intrinsics, intrinsics_from_config
+from generator.geometry.calibration import load_calibration
+from generator.geometry.camera import CalibratedIntrinsics, Intrinsics, intrinsics_from_config
 from generator.config import CameraConfig, ConfigError, load_config, validate
 
 DATA = Path(__file__).resolve().parent / "data" / "calibration"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator.camera import Intrinsics, look_at, project
+from generator.geometry.camera import Intrinsics, look_at, project
 
 
 @pytest.mark.parametrize("intr", [
@@ -62,7 +62,7 @@ def cross_view_check(source: tuple, target: tuple, tol_m: float = 0.002) -> dict
     must land on the same instance (``agree``). Each view is (K, T_cam_from_world, depth, instance).
     Checked with fy replaced by fx, views rendered with fx 150, fy 125 put 24-70% of the points in front.
     """
-    from generator.camera import backproject
+    from generator.geometry.camera import backproject
 
     K_a, T_a, depth_a, inst_a = source
     K_b, T_b, depth_b, inst_b = target
@@ -88,7 +88,7 @@ def assert_views_agree(dataset, K_expected: np.ndarray) -> list[dict]:
     """Every ordered pair of views of every scene passes :func:`cross_view_check`."""
     import json
 
-    from generator.writers.images import read_depth_exr, read_instance_png
+    from generator.io.images import read_depth_exr, read_instance_png
 
     coco = json.loads((dataset / "annotations.json").read_text(encoding="utf-8"))
     by_scene: dict[int, list] = {}
@@ -142,7 +142,7 @@ def test_non_square_pixels_render_and_depth_reprojects_across_views(tmp_path, ca
 
 
 def test_the_one_projection_agrees_with_the_homogeneous_pinhole_form():
-    from generator.camera import project_camera
+    from generator.geometry.camera import project_camera
 
     rng = np.random.default_rng(5)
     K = np.array([[615.3, 0.0, 322.1], [0.0, 615.7, 238.9], [0.0, 0.0, 1.0]])

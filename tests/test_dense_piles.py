@@ -18,8 +18,8 @@ import yaml
 from generator.config import validate
 from generator.datasets import deepest_penetration, placements, posed_meshes
 from generator.library import resolve
-from generator.records import SceneSkippedWarning
-from generator.shapes import bin_mesh
+from generator.backend import SceneSkippedWarning
+from generator.geometry.shapes import bin_mesh
 from tests.conftest import REPO, generate_dataset, read_json
 
 RENDER = {"samples": 1, "denoiser": "none", "max_bounces": 2}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from generator.evaluate.metrics import EvaluationError, evaluate
-from generator.writers.images import read_depth_exr
+from generator.io.images import read_depth_exr
 from pycocotools import mask as mask_utils
 
 from tests.conftest import REPO, read_json
@@ -96,7 +96,7 @@ def test_evaluate_and_preview_commands(dataset, tmp_path, gt):
     assert result.returncode == 0, result.stderr
     overlays = sorted(previews.glob("overlay_*.png"))
     assert len(overlays) == len(gt["images"])
-    from generator.writers.images import read_rgb_png
+    from generator.io.images import read_rgb_png
     picture = read_rgb_png(overlays[0])
     original = read_rgb_png(dataset / gt["images"][0]["file_name"])
     assert picture.shape[0] > original.shape[0] and not np.array_equal(picture[::4, ::4], original)

@@ -12,11 +12,11 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from generator.camera import backproject
+from generator.geometry.camera import backproject
 from generator.config import Config
 from generator.datasets import placements, posed_meshes
 from generator.library import resolve
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from tests.conftest import generate_dataset, read_json
 
 SHIPPED = resolve(Config())  # the test datasets use shipped classes only
@@ -31,7 +31,7 @@ def world_meshes(scene):
 
 
 def bin_mesh(scene):
-    from generator.shapes import bin_mesh as make
+    from generator.geometry.shapes import bin_mesh as make
     b = scene["recipe"]["bin"]
     return make(b["outer_length_m"], b["outer_width_m"], b["height_m"], b["wall_thickness_m"],
                 b["floor_thickness_m"], b["draft_angle_deg"], b["corner_radius_m"])
@@ -317,7 +317,7 @@ def test_rasteriser_depth_matches_the_render_on_visible_pixels(any_dataset):
     is jittered inside the pixel, so a rare silhouette pixel is missed at the centre, and where the
     object's own surface jumps in depth within a pixel (a mug's rim before its inside) the sample
     can land on the far side: those pixels are compared only for coverage."""
-    from generator.labels.raster import mesh_depth_in_camera
+    from generator.geometry.raster import mesh_depth_in_camera
 
     coco = read_json(any_dataset / "annotations.json")
     scenes = {s["scene_id"]: s for s in scene_records(any_dataset)}
@@ -435,7 +435,7 @@ def test_difficulty_mix_is_steered_and_reported(tmp_path):
 
 
 def test_pose_and_keypoints_agree_with_the_render(any_dataset):
-    from generator.labels.raster import rasterize_depth
+    from generator.geometry.raster import rasterize_depth
 
     coco = read_json(any_dataset / "annotations.json")
     categories = {c["id"]: c for c in coco["categories"]}
@@ -488,7 +488,7 @@ def test_pose_and_keypoints_agree_with_the_render(any_dataset):
 def test_superquadric_labels_follow_the_object_into_the_camera_frame(any_dataset):
     import cv2
 
-    from generator.labels.superquadrics import Superquadric
+    from generator.geometry.superquadrics import Superquadric
 
     coco = read_json(any_dataset / "annotations.json")
     images = {im["id"]: im for im in coco["images"]}

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.basics import ConfigError
-from generator.camera import look_at, project
+from generator.errors import ConfigError
+from generator.geometry.camera import look_at, project
 from generator.config import GraspsConfig, validate
 from generator.grasps import candidates, models
 from generator.grasps.candidates import ObjectGrasps, SamplingSettings, object_grasps
@@ -336,7 +336,7 @@ def test_grasp_labels_are_byte_identical_through_the_cli(grasp_dataset, tmp_path
 
 
 def test_generated_grasp_labels_are_consistent(grasp_dataset):
-    from generator.writers.images import read_instance_png
+    from generator.io.images import read_instance_png
 
     scene = read_json(grasp_dataset / "scenes/000000/scene.json")
     world = read_json(grasp_dataset / scene["grasps"]["file"])
@@ -418,8 +418,8 @@ def test_evaluate_grasps_scores_ground_truth_as_hits_and_far_points_as_misses(gr
 
 
 def test_preview_draws_the_best_grasps(grasp_dataset):
-    from generator.writers.images import read_rgb_png
-    from generator.writers.preview import overlay
+    from generator.io.images import read_rgb_png
+    from generator.exports.preview import overlay
 
     coco = read_json(grasp_dataset / "annotations.json")
     image = coco["images"][0]

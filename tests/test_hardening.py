@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from generator import cli
 from generator.datasets import validate_dataset
-from generator.writers import layout
+from generator.io import dataset_files
 from tests.conftest import REPO, TINY_CONFIG, read_json
 
 SMALL = {**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 2, "views_per_scene": 1},
@@ -66,16 +66,16 @@ def copy_of(dataset: Path, tmp_path: Path, name: str = "copy") -> Path:
 
 
 def edit_annotations(root: Path, change) -> None:
-    coco = read_json(root / layout.ANNOTATIONS)
+    coco = read_json(root / dataset_files.ANNOTATIONS)
     change(coco)
-    (root / layout.ANNOTATIONS).write_text(json.dumps(coco), encoding="utf-8")
+    (root / dataset_files.ANNOTATIONS).write_text(json.dumps(coco), encoding="utf-8")
 
 
 # --- paths that leave the dataset ------------------------------------------------------------------
 
 def test_a_record_naming_a_file_outside_the_dataset_is_refused_by_every_command(small_dataset, tmp_path):
     outside = tmp_path / "outside.png"
-    shutil.copy(small_dataset / read_json(small_dataset / layout.ANNOTATIONS)["images"][0]["file_name"], outside)
+    shutil.copy(small_dataset / read_json(small_dataset / dataset_files.ANNOTATIONS)["images"][0]["file_name"], outside)
     damaged = copy_of(small_dataset, tmp_path)
     edit_annotations(damaged, lambda c: c["images"][0].update(file_name="../outside.png"))
     problems = validate_dataset(damaged)
@@ -108,8 +108,8 @@ def test_damaged_datasets_give_one_line_from_every_reading_command(small_dataset
     damaged = copy_of(small_dataset, tmp_path)
     scene = sorted((damaged / "scenes").iterdir())[-1]
     if damage == "truncated_annotations":
-        text = (damaged / layout.ANNOTATIONS).read_text(encoding="utf-8")
-        (damaged / layout.ANNOTATIONS).write_text(text[: len(text) // 3], encoding="utf-8")
+        text = (damaged / dataset_files.ANNOTATIONS).read_text(encoding="utf-8")
+        (damaged / dataset_files.ANNOTATIONS).write_text(text[: len(text) // 3], encoding="utf-8")
     elif damage == "scene_removed":
         shutil.rmtree(scene)
     elif damage == "png_random_bytes":
@@ -191,7 +191,7 @@ def test_a_full_disk_keeps_every_finished_scene_and_ends_in_one_line(tmp_path):
     config.write_text(yaml.safe_dump(small), encoding="utf-8")
     complete = tmp_path / "complete"
     assert run_cli("generate", "--config", config, "--out", complete, "--quiet")[0] == 0
-    limit = (complete / layout.ANNOTATIONS).stat().st_size - 1
+    limit = (complete / dataset_files.ANNOTATIONS).stat().st_size - 1
 
     def limited():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails (EFBIG), as on a full disk
@@ -201,17 +201,17 @@ def test_a_full_disk_keeps_every_finished_scene_and_ends_in_one_line(tmp_path):
     result = subprocess.run([sys.executable, "-m", "generator", "generate", "--config", str(config), "--out", str(out),
                              "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=600, preexec_fn=limited)
     assert_one_line_error(result.returncode, result.stderr)
-    assert not (out / layout.ANNOTATIONS).exists() and not list(out.rglob(".*.tmp*"))
-    finished = [d for d in (out / "scenes").iterdir() if not d.name.endswith(layout.PARTIAL_SUFFIX)]
+    assert not (out / dataset_files.ANNOTATIONS).exists() and not list(out.rglob(".*.tmp*"))
+    finished = [d for d in (out / "scenes").iterdir() if not d.name.endswith(dataset_files.PARTIAL_SUFFIX)]
     assert finished  # the limit lets scenes through: the failure comes at the end
     for scene in finished:
         for path in scene.iterdir():
-            if path.name != layout.SCENE_TIMING:
+            if path.name != dataset_files.SCENE_TIMING:
                 assert path.read_bytes() == (complete / "scenes" / scene.name / path.name).read_bytes()
     # with room again, the same command finishes the run
     assert run_cli("generate", "--config", config, "--out", out, "--quiet")[0] == 0
     assert validate_dataset(out) == []
-    assert (out / layout.ANNOTATIONS).read_bytes() == (complete / layout.ANNOTATIONS).read_bytes()
+    assert (out / dataset_files.ANNOTATIONS).read_bytes() == (complete / dataset_files.ANNOTATIONS).read_bytes()
 
 
 # --- small ones -------------------------------------------------------------------------------------
@@ -223,7 +223,7 @@ def test_a_binary_config_file_is_one_line(tmp_path):
 
 
 def test_missing_keypoint_sigmas_file_is_one_line(small_dataset, tmp_path):
-    gt = small_dataset / layout.ANNOTATIONS
+    gt = small_dataset / dataset_files.ANNOTATIONS
     assert_one_line_error(*run_cli("evaluate", "--gt", gt, "--pred", gt, "--iou-type", "keypoints",
                                    "--kpt-sigmas", tmp_path / "missing.yaml"), "--kpt-sigmas", "not found")
 
@@ -261,7 +261,7 @@ def _finite_everywhere(value) -> bool:
                           st.tuples(st.just(("objects", "classes")), st.dictionaries(
                               st.sampled_from(["box", "can", "mug"]), EXTREMES, min_size=1))), max_size=4))
 def test_random_extreme_configs_are_refused_in_one_line_or_fully_finite(changes):
-    from generator.basics import ConfigError
+    from generator.errors import ConfigError
     from generator.config import validate
     from generator.library import resolve
 
@@ -355,19 +355,19 @@ def _perfect_predictions(coco: dict, field: str) -> list[dict]:
     ("keypoints", "keypoints", lambda p: p.update(keypoints=p["keypoints"][:-3]), "keypoints must be"),
 ])
 def test_malformed_predictions_are_refused_in_one_line(small_dataset, tmp_path, iou_type, field, damage, expected):
-    coco = read_json(small_dataset / layout.ANNOTATIONS)
+    coco = read_json(small_dataset / dataset_files.ANNOTATIONS)
     predictions = _perfect_predictions(coco, field)
     damage(predictions[0])
     path = tmp_path / "pred.json"
     path.write_text(json.dumps(predictions), encoding="utf-8")
-    assert_one_line_error(*run_cli("evaluate", "--gt", small_dataset / layout.ANNOTATIONS, "--pred", path,
+    assert_one_line_error(*run_cli("evaluate", "--gt", small_dataset / dataset_files.ANNOTATIONS, "--pred", path,
                                    "--iou-type", iou_type), expected)
 
 
 def test_a_nan_score_is_refused_through_the_api_too(small_dataset):
     from generator.evaluate.metrics import EvaluationError, evaluate
 
-    coco = read_json(small_dataset / layout.ANNOTATIONS)
+    coco = read_json(small_dataset / dataset_files.ANNOTATIONS)
     predictions = _perfect_predictions(coco, "segmentation")
     predictions[0]["score"] = math.nan
     with pytest.raises(EvaluationError, match="score must be a finite number"):
@@ -377,7 +377,7 @@ def test_a_nan_score_is_refused_through_the_api_too(small_dataset):
 def test_absurd_prediction_files_and_non_finite_poses_are_one_line(small_dataset, tmp_path):
     deep = tmp_path / "deep.json"
     deep.write_text("[" * 2_000_000, encoding="utf-8")
-    gt = small_dataset / layout.ANNOTATIONS
+    gt = small_dataset / dataset_files.ANNOTATIONS
     assert_one_line_error(*run_cli("evaluate", "--gt", gt, "--pred", deep), "not valid JSON")
     coco = read_json(gt)
     poses = [{"annotation_id": a["id"], "R": a["pose"]["R"], "t": a["pose"]["t"]} for a in coco["annotations"]]
@@ -402,7 +402,7 @@ def test_malformed_predictions_never_crash_evaluate(small_dataset, data):
     from generator.evaluate.metrics import EvaluationError, evaluate
     from generator.evaluate.poses import keypoint_ap, keypoint_sigmas
 
-    coco = read_json(small_dataset / layout.ANNOTATIONS)
+    coco = read_json(small_dataset / dataset_files.ANNOTATIONS)
     iou_type = data.draw(st.sampled_from(["segm", "bbox", "keypoints"]))
     field = {"segm": "segmentation", "bbox": "bbox", "keypoints": "keypoints"}[iou_type]
     predictions = _perfect_predictions(coco, field)

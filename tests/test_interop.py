@@ -21,8 +21,8 @@ from pycocotools import mask as mask_utils
 from scipy.spatial.distance import cdist
 
 from tests.conftest import REPO, TINY_CONFIG, generate_dataset, read_json
-from generator.labels.raster import rasterize_depth
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.geometry.raster import rasterize_depth
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 
 
 def _export(dataset, out, fmt):
@@ -295,8 +295,8 @@ def test_metagraspnet_files_keys_units_and_round_trip(exported):
 
 
 def test_exports_are_deterministic(dataset, tmp_path):
-    from generator.writers.bop import export_bop
-    from generator.writers.metagraspnet import export_metagraspnet
+    from generator.exports.bop import export_bop
+    from generator.exports.metagraspnet import export_metagraspnet
 
     for name, export in (("bop", export_bop), ("mgn", export_metagraspnet)):
         first, second = tmp_path / f"{name}1", tmp_path / f"{name}2"
@@ -321,8 +321,8 @@ def test_metagraspnet_export_of_a_damaged_dataset_is_one_line_and_leaves_nothing
 def test_bop_textured_model_has_a_uv_per_vertex_and_its_texture():
     import trimesh
 
-    from generator.meshes import APPEARANCE_KEY, Appearance
-    from generator.writers.bop import _model
+    from generator.geometry.meshes import APPEARANCE_KEY, Appearance
+    from generator.exports.bop import _model
 
     mesh = trimesh.creation.box(extents=(0.04, 0.03, 0.02))
     rng = np.random.default_rng(0)
@@ -359,7 +359,7 @@ THEIR_CSV_MINUS_ONE = {(1, 2), (1, 3), (1, 4), (2, 0), (2, 9), (4, 0), (4, 3), (
 
 def test_metagraspnet_order_files_reproduce_their_sample_scene():
     from generator.labels.layout import OcclusionEdge, layers
-    from generator.writers.metagraspnet import order_record, relation_csv
+    from generator.exports.metagraspnet import order_record, relation_csv
 
     edges = [OcclusionEdge(a - 1, b - 1, pixels, cm / 100) for a, b, pixels, cm in THEIR_EDGES]
     assert dict(zip(range(1, 11), layers(10, edges))) == THEIR_LAYERS
@@ -421,7 +421,7 @@ def test_metagraspnet_files_as_their_viewers_and_evaluator_read_them(exported):
 def _with_sensor_depth(dataset, root):
     """A copy of ``dataset`` whose images have a sensor depth, as the pipeline writes it with
     sensor.depth.model set: the ground truth 3 mm further, with no return on every 7th pixel."""
-    from generator.writers.images import write_depth_exr
+    from generator.io.images import write_depth_exr
 
     shutil.copytree(dataset, root)
     coco = read_json(root / "annotations.json")
@@ -439,8 +439,8 @@ def _with_sensor_depth(dataset, root):
 
 
 def test_exports_carry_sensor_depth_and_refuse_it_without(dataset, tmp_path):
-    from generator.writers.bop import export_bop
-    from generator.writers.metagraspnet import export_metagraspnet
+    from generator.exports.bop import export_bop
+    from generator.exports.metagraspnet import export_metagraspnet
 
     result = subprocess.run([sys.executable, "-m", "generator", "export", str(dataset), str(tmp_path / "none"),
                              "--format", "bop", "--depth", "sensor"], cwd=REPO, capture_output=True, text=True,

@@ -18,7 +18,7 @@ from generator.config import LabelsConfig
 from generator.evaluate.metrics import ABSENT, evaluate, format_table
 from generator.labels.annotate import SceneObject, label_view
 from generator.labels.masks import view_masks
-from generator.labels.raster import rasterize_depth
+from generator.geometry.raster import rasterize_depth
 
 F, C, W, H = 100.0, 50.0, 100, 100
 K = np.array([[F, 0.0, C], [0.0, F, C], [0.0, 0.0, 1.0]])

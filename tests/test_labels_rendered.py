@@ -35,7 +35,7 @@ def render_by_hand(tmp_path, place):
     from generator.blender import backend, compat, scene as scene_build
     from generator.library import resolve
     from generator.recipe import sample_scene_recipe
-    from generator.records import PhysicsResult
+    from generator.backend import PhysicsResult
 
     config = validate(CONFIG, "hand-placed")
     library = resolve(config)

@@ -9,11 +9,12 @@ import pytest
 import trimesh
 import yaml
 
-from generator import meshes, object_geometry, shapes
-from generator.basics import ConfigError
+from generator.geometry import meshes, shapes
+from generator.library import object_geometry
+from generator.errors import ConfigError
 from generator.config import Config, load_config, validate
 from generator.library import resolve
-from generator.writers.coco import keypoint_schema
+from generator.annotations.coco import keypoint_schema
 
 METAGRASPNET_YCB = [
     "003_cracker_box", "004_sugar_box", "008_pudding_box", "009_gelatin_box", "002_master_chef_can",
@@ -58,7 +59,7 @@ def test_fitted_parts_are_shipped_for_every_ycb_class(monkeypatch):
         raise AssertionError("a YCB fit or decomposition was computed instead of read from assets/cache")
 
     monkeypatch.setattr(meshes, "compute_decomposition", refuse)
-    from generator.labels import superquadric_fit
+    from generator.geometry import superquadric_fit
 
     monkeypatch.setattr(superquadric_fit, "fit_mesh", refuse)
     library = resolve(Config())  # a fresh library: nothing fitted in this process yet

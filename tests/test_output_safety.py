@@ -58,7 +58,7 @@ def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
     assert kept.isdisjoint(removed) and len(kept | removed) == 10
     # every kept object's centre of mass lies over the bin's cavity: straight below it, the first
     # surface of the bin's own mesh is the floor or an inner wall, not the rim's top or nothing
-    from generator.shapes import bin_mesh
+    from generator.geometry.shapes import bin_mesh
 
     b = scene["recipe"]["bin"]
     container = bin_mesh(b["outer_length_m"], b["outer_width_m"], b["height_m"], b["wall_thickness_m"],
@@ -78,7 +78,7 @@ def test_json_files_are_strict_json(tmp_path):
 
     import pytest
 
-    from generator.writers.atomic import write_json
+    from generator.io.atomic import write_json
 
     for bad in (float("inf"), float("-inf"), float("nan")):
         with pytest.raises(ValueError):
@@ -91,7 +91,8 @@ def test_json_files_are_strict_json(tmp_path):
 def test_a_dataset_of_another_shard_or_version_is_refused_and_overwrite_replaces_it(tmp_path):
     import pytest
 
-    from generator.writers.layout import OutputError, Shard, prepare_output_dir, run_record
+    from generator.errors import OutputError
+    from generator.io.dataset_files import Shard, prepare_output_dir, run_record
 
     out = tmp_path / "ds"
     run = run_record({"dataset": {"seed": 1}}, Shard(0, 1), "0.1.0")

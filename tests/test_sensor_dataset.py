@@ -10,8 +10,8 @@ import pytest
 
 from generator.config import validate
 from generator.datasets import validate_dataset
-from generator.writers.images import read_depth_exr, read_instance_png
-from generator.writers.layout import read_scene_record
+from generator.io.images import read_depth_exr, read_instance_png
+from generator.io.dataset_files import read_scene_record
 from tests.conftest import TINY_CONFIG, generate_dataset
 
 CLEAR_AND_METAL = {"clear_bottle": 1, "glass_jar": 1, "can": 1, "box": 1}
@@ -96,7 +96,7 @@ def test_stereo_through_the_pipeline_and_registered_through_the_lens(tmp_path):
 
 
 def test_a_stereo_search_wider_than_the_image_is_refused_before_anything_is_written():
-    from generator.basics import ConfigError
+    from generator.errors import ConfigError
 
     with pytest.raises(ConfigError, match="leave nothing of a 64 px wide image to match") as error:
         validate({"camera": {"width": 64, "height": 48},

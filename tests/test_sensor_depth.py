@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.basics import ConfigError
-from generator.camera import backproject, look_at
+from generator.errors import ConfigError
+from generator.geometry.camera import backproject, look_at
 from generator.config import DepthSensorConfig
-from generator.labels.raster import mesh_depth_in_camera
+from generator.geometry.raster import mesh_depth_in_camera
 from generator.sensors.depth import depth_behind, material_effects, structured_light_depth
 
 WIDTH, HEIGHT = 160, 120

@@ -11,11 +11,12 @@ import cv2
 import numpy as np
 import pytest
 
-from generator.basics import ConfigError
-from generator.config import RgbSensorConfig, validate
+from generator.errors import ConfigError
+from generator.config import validate
+from generator.sensors.rgb import RgbSensorConfig
 from generator.sensors.rgb import sensor_image, vignetting_gain
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
-from generator.writers.layout import read_scene_record
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.io.dataset_files import read_scene_record
 from tests.conftest import TINY_CONFIG, generate_dataset
 
 ONE_VIEW = {**TINY_CONFIG, "dataset": {**TINY_CONFIG["dataset"], "scenes": 1, "views_per_scene": 1}}

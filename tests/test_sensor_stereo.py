@@ -47,7 +47,7 @@ def test_a_textured_plane_and_a_box_in_front_give_their_depths_and_an_occlusion_
 
 
 def test_bad_stereo_input_is_one_config_error():
-    from generator.basics import ConfigError
+    from generator.errors import ConfigError
 
     cfg = validate({}, "stereo").sensor.depth
     with pytest.raises(ConfigError, match="two \\(H, W\\) images"):
@@ -143,7 +143,7 @@ def box_on_plane(tmp_path_factory):
 
     from generator.blender import compat, render
     from generator.blender.stereo import render_ir_pair
-    from generator.camera import T_CV_FROM_BLENDER, intrinsics_from_config, look_at
+    from generator.geometry.camera import T_CV_FROM_BLENDER, intrinsics_from_config, look_at
     from generator.recipe import View
 
     scratch = str(tmp_path_factory.mktemp("stereo_box"))

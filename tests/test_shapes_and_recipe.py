@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator import shapes
+from generator.geometry import shapes
 from generator.config import Config, validate
 from generator.library import resolve
 from generator.recipe import sample_dimensions, sample_scene_recipe
@@ -126,14 +126,14 @@ def test_difficulty_mix_schedules_levels_and_steers_counts_and_duplicates():
 
 
 def test_an_authored_bin_holds_what_lies_above_its_floor_and_walls_not_what_lies_on_its_rim_or_beside_it():
-    """SceneTemplate.holds against the tray's known dimensions: a centre of mass resting against a
+    """AuthoredScene.holds against the tray's known dimensions: a centre of mass resting against a
     wall inside is in the bin, though it is outside the 80% footprint that spawning uses."""
-    from generator.scene_template import SceneTemplate
+    from generator.library.authored_scene import AuthoredScene
 
     length, width, height, wall, floor = 0.36, 0.3, 0.12, 0.006, 0.008
     tray = shapes.bin_mesh(length, width, height, wall, floor, 0.0, 0.02)
     tray.apply_translation((0.4, -0.1, 0.0))
-    template = SceneTemplate(None, np.asarray(tray.vertices), np.asarray(tray.faces), None, [], False)
+    template = AuthoredScene(None, np.asarray(tray.vertices), np.asarray(tray.faces), None, [], False)
     inner_x = length / 2 - wall
     assert template.spawn_half_extents()[0] < inner_x - 0.01  # spawning keeps off the walls
     assert template.holds((0.4, -0.1, floor + 0.03))

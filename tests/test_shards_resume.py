@@ -149,7 +149,7 @@ def test_validate_catches_a_deleted_image_a_truncated_json_and_a_corrupted_mask(
     coco = read_json(corrupted / "annotations.json")
     image = coco["images"][0]
     instance_path = corrupted / image["instance_file"]
-    from generator.writers.images import read_instance_png, write_instance_png
+    from generator.io.images import read_instance_png, write_instance_png
     instance = read_instance_png(instance_path)
     target = next(a for a in coco["annotations"] if a["image_id"] == image["id"])
     ys, xs = np.nonzero(instance == target["instance_id"])

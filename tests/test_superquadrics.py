@@ -7,7 +7,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from generator.labels.superquadrics import Superquadric, canonical, fit_quality
+from generator.geometry.superquadrics import Superquadric, canonical, fit_quality
 
 
 def random_superquadric(rng) -> Superquadric:
@@ -116,7 +116,7 @@ def test_single_part_templates_are_exact(name, median_m, p95_m):
 def test_every_template_reports_its_fit_quality():
     from generator.config import Config
     from generator.library import resolve
-    from generator.writers.coco import superquadric_schema
+    from generator.annotations.coco import superquadric_schema
 
     library = resolve(Config())
     for template in library.templates.values():
@@ -145,7 +145,7 @@ def surface_distance(fitted: Superquadric, true: Superquadric) -> np.ndarray:
 
 @pytest.mark.parametrize("seed", range(8))
 def test_ems_recovers_random_superquadrics_from_noisy_points_with_outliers(seed):
-    from generator.labels.superquadric_fit import fit_superquadric
+    from generator.geometry.superquadric_fit import fit_superquadric
 
     rng = np.random.default_rng(100 + seed)
     true = Superquadric(float(rng.uniform(0.1, 2.0)), float(rng.uniform(0.1, 2.0)), tuple(rng.uniform(0.02, 0.08, 3)),
@@ -158,7 +158,7 @@ def test_ems_recovers_random_superquadrics_from_noisy_points_with_outliers(seed)
 def test_fitted_labels_of_one_shape_in_two_similar_parametrisations_are_equal():
     """The same surface, written once as itself and once through the axis-mismatch and duality
     rules, gives the same canonical label after fitting."""
-    from generator.labels.superquadric_fit import fit_superquadric
+    from generator.geometry.superquadric_fit import fit_superquadric
 
     R = Rotation.from_euler("xyz", (20, -35, 50), degrees=True).as_matrix()
     t = np.array([0.02, -0.01, 0.05])
@@ -183,7 +183,7 @@ def _similar_twin(sq: Superquadric) -> Superquadric:
     a, R = np.asarray(sq.scale), np.asarray(sq.R)
     if abs(sq.eps1 - sq.eps2) < 1e-9:
         return Superquadric(sq.eps1, sq.eps2, tuple(a[[1, 2, 0]]), R[:, [1, 2, 0]], sq.t)
-    from generator.labels.superquadrics import duality_scale_factor
+    from generator.geometry.superquadrics import duality_scale_factor
 
     scale = a[0] / duality_scale_factor(2 - sq.eps2)  # canonical() applies s(eps2) when it dualises back
     turn = Rotation.from_euler("z", 45, degrees=True).as_matrix()
@@ -198,10 +198,10 @@ PROCEDURAL = EXACT + ["bottle", "mug", "bowl", "pipe", "ring"]  # ... or approxi
 def test_exact_template_parts_and_an_independent_fit_agree(name):
     """Fitting the template's mesh (split by its own convex collision pieces) lands on the
     declared parts: exact parts match in exponents and size; approximate ones match as surfaces."""
-    from generator.labels.superquadric_fit import FitSettings, fit_mesh
+    from generator.geometry.superquadric_fit import FitSettings, fit_mesh
     from generator.config import Config
     from generator.library import resolve
-    from generator.object_geometry import nominal_dimensions
+    from generator.library.object_geometry import nominal_dimensions
 
     library = resolve(Config())
     dims = nominal_dimensions(library.template(name))
@@ -228,7 +228,7 @@ def test_fit_command_prints_parts_and_writes_the_fitted_shapes(tmp_path):
     import subprocess
     import sys
 
-    from generator import shapes
+    from generator.geometry import shapes
     from tests.conftest import REPO
 
     shapes.box(0.08, 0.05, 0.03).export(tmp_path / "block.stl")
@@ -250,7 +250,7 @@ def test_fit_command_prints_parts_and_writes_the_fitted_shapes(tmp_path):
 
 def test_fit_limits_come_from_the_config_and_change_nothing_else(tmp_path, monkeypatch):
     from generator.config import validate
-    from generator.labels import superquadric_fit
+    from generator.geometry import superquadric_fit
     from generator.library import resolve
 
     limited = resolve(validate({"labels": {"superquadric_max_parts": 1, "superquadric_min_volume_share": 0.1}}, "t"))
@@ -269,11 +269,11 @@ def test_every_part_of_the_mug_projects_inside_its_silhouette():
     from scipy.ndimage import binary_dilation
     from scipy.spatial.transform import Rotation
 
-    from generator.camera import look_at, project
+    from generator.geometry.camera import look_at, project
     from generator.config import Config
-    from generator.labels.raster import rasterize_depth, to_camera
+    from generator.geometry.raster import rasterize_depth, to_camera
     from generator.library import resolve
-    from generator.object_geometry import nominal_dimensions
+    from generator.library.object_geometry import nominal_dimensions
 
     library = resolve(Config())
     dims = nominal_dimensions(library.template("mug"))

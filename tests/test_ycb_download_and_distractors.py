@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 from generator.config import validate
 from generator.library import resolve
 from generator.recipe import DISTRACTOR_SIZES, RANDOM_TEXTURES, sample_scene_recipe
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from tests.conftest import TINY_CONFIG, generate_dataset
 
 TEXTURE_RGB = (30, 190, 40)  # green: the shipped cracker box is red, and so is the bin
@@ -25,7 +25,7 @@ def write_ycb_download(root: Path, name: str, shift_m=(0.0, 0.0, 0.0)) -> Path:
     YCB download has them, made from the shipped mesh (moved by ``shift_m``) with planar UVs."""
     from PIL import Image
 
-    from generator import meshes
+    from generator.geometry import meshes
 
     mesh = trimesh.load(meshes.ycb_mesh_path(name), force="mesh")
     folder = root / name / "google_16k"
@@ -45,7 +45,7 @@ def write_ycb_download(root: Path, name: str, shift_m=(0.0, 0.0, 0.0)) -> Path:
 # --- a YCB download -----------------------------------------------------------------------------------
 
 def test_a_ycb_download_class_keeps_the_shipped_labels_and_renders_its_texture(tmp_path):
-    from generator import meshes
+    from generator.geometry import meshes
 
     write_ycb_download(tmp_path / "ycb", "003_cracker_box")
     write_ycb_download(tmp_path / "ycb", "005_tomato_soup_can")
@@ -84,7 +84,7 @@ def test_a_ycb_download_class_keeps_the_shipped_labels_and_renders_its_texture(t
         seen += 1
     assert seen >= 1
     # the BOP model is the drawn scan with its texture, about the shipped mesh's bounding-box centre
-    from generator.writers.bop import export_bop
+    from generator.exports.bop import export_bop
 
     export_bop(out, tmp_path / "bop")
     model = (tmp_path / "bop" / "models" / "obj_000103.ply").read_text()

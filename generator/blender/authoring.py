@@ -16,12 +16,12 @@ from mathutils import Vector
 
 from generator.blender import backend
 from generator.blender.backend import ROLE_PROPERTY as ROLE  # bin, table, spawn_volume, camera, light; object, collision
-from generator.camera import T_CV_FROM_BLENDER
+from generator.geometry.camera import T_CV_FROM_BLENDER
 from generator.config import Config
 from generator.library import Library
 from generator.recipe import SceneRecipe, View, sample_scene_recipe
-from generator.records import PhysicsResult, RemovedObject, SceneError
-from generator.scene_template import SceneTemplate
+from generator.backend import PhysicsResult, RemovedObject, SceneError
+from generator.library.authored_scene import AuthoredScene
 
 BUILT = "binsynth_built"  # set on what the add-on built (rebuilt on every build); user-tagged objects stay
 INSTANCE = "binsynth_instance"
@@ -80,8 +80,8 @@ def tagged_cameras(scene) -> int:
     return sum(1 for o in scene.objects if o.get(ROLE) == "camera")
 
 
-def describe_open_scene(scene, blend: Path) -> SceneTemplate:
-    """The SceneTemplate of the open scene's tagged objects (what a headless run will use)."""
+def describe_open_scene(scene, blend: Path) -> AuthoredScene:
+    """The AuthoredScene of the open scene's tagged objects (what a headless run will use)."""
     user = [o for o in scene.objects if not o.get(BUILT)]
     bins = [o for o in user if o.get(ROLE) == "bin" and o.type == "MESH"]
     if len(bins) != 1:
@@ -104,7 +104,7 @@ def describe_open_scene(scene, blend: Path) -> SceneTemplate:
         spawn_box = (tuple(corners.min(axis=0).tolist()), tuple(corners.max(axis=0).tolist()))
     cameras = [camera_pose(o) for o in sorted(user, key=lambda o: o.name) if o.get(ROLE) == "camera" and o.type == "CAMERA"]
     has_lights = any(o.get(ROLE) == "light" for o in user)
-    return SceneTemplate(blend, vertices, faces, spawn_box, cameras, has_lights)
+    return AuthoredScene(blend, vertices, faces, spawn_box, cameras, has_lights)
 
 
 def recipe_with_view(recipe: SceneRecipe, intrinsics, camera_obj) -> SceneRecipe:

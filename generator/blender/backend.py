@@ -1,6 +1,6 @@
 """One scene through Blender: build it, drop the objects, render every view.
 
-Returns plain records (``generator.records``); nothing after this touches ``bpy``.
+Returns plain records (``generator.backend``); nothing after this touches ``bpy``.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import trimesh
 
 from generator.blender import compat, physics, render, scene as scene_build, stereo
 from generator.config import Config
-from generator.lens import lens_for
+from generator.geometry.lens import lens_for
 from generator.library import Library
 from generator.recipe import SceneRecipe, redrop_spawn
-from generator.records import PhysicsResult, RemovedObject, RenderedView, SceneError, UnsettledScene
+from generator.backend import PhysicsResult, RemovedObject, RenderedView, SceneError, UnsettledScene
 
 FLOOR_TOLERANCE_M = 0.01  # a centre of mass this far below the floor top has fallen through
 ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an authored scene
@@ -36,7 +36,7 @@ def _world_vertices(obj) -> np.ndarray:
 
 def outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
-    template = b.template()
+    template = b.authored_scene
     if template is not None:
         if not template.holds(position):  # an authored bin of any shape: what lies below the centre of mass
             return "outside the bin"
@@ -79,7 +79,7 @@ def tagged(scene, role: str) -> list:
 def build_scene(recipe: SceneRecipe, library: Library) -> BuiltScene:
     """Bin, table, lights and the (not yet placed) objects, added to the current scene. With a scene
     template the current scene is the template: its tagged bin and table (and lights) are used."""
-    template = recipe.bin.template()
+    template = recipe.bin.authored_scene
     if template is None:
         bin_obj, table_obj = scene_build.build_bin(recipe), scene_build.build_table(recipe)
     else:

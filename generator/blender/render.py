@@ -13,11 +13,12 @@ from mathutils import Matrix
 from generator import exposure
 from generator.blender import compat
 from generator.blender.scene import CAMERA_LIGHT
-from generator.camera import T_CV_FROM_BLENDER, Intrinsics, blender_camera_params
-from generator.config import CameraConfig, RenderConfig, RgbSensorConfig
-from generator.lens import Lens
+from generator.geometry.camera import T_CV_FROM_BLENDER, Intrinsics, blender_camera_params
+from generator.config import CameraConfig, RenderConfig
+from generator.sensors.rgb import RgbSensorConfig
+from generator.geometry.lens import Lens
 from generator.recipe import BinParams, View
-from generator.records import PinholeView, RenderedView, SceneError
+from generator.backend import PinholeView, RenderedView, SceneError
 from generator.sensors import rgb as rgb_sensor_model
 
 _GUIDES = {"none": "RGB", "albedo": "RGB_ALBEDO", "albedo_normal": "RGB_ALBEDO_NORMAL"}

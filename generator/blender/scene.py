@@ -9,9 +9,9 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Quaternion, Vector
 
-from generator import meshes
+from generator.geometry import meshes
 from generator.blender import compat
-from generator.camera import T_CV_FROM_BLENDER, look_at
+from generator.geometry.camera import T_CV_FROM_BLENDER, look_at
 from generator.library import Library
 from generator.recipe import AreaLight, Distractor, Lighting, MaterialParams, ObjectInstance, SceneRecipe
 

@@ -17,7 +17,7 @@ import numpy as np
 from mathutils import Matrix
 
 from generator.blender import compat, render
-from generator.camera import T_CV_FROM_BLENDER
+from generator.geometry.camera import T_CV_FROM_BLENDER
 from generator.recipe import View
 
 PROJECTOR = "binsynth_ir_projector"

@@ -7,9 +7,7 @@ import numpy as np
 from pycocotools.cocoeval import COCOeval
 from scipy.spatial import cKDTree
 
-from generator.evaluate.metrics import (
-    ABSENT, EvaluationError, _finite_numbers, _quiet, _results, check_predictions, load_ground_truth,
-)
+from generator.evaluate.metrics import ABSENT, EvaluationError, _finite_numbers, _quiet, _results, check_predictions, load_ground_truth
 
 DEFAULT_KEYPOINT_SIGMA = 0.05  # per keypoint; COCO's 17 person sigmas do not apply to objects
 ADD_THRESHOLDS = [round(0.01 * k, 2) for k in range(1, 21)]  # fractions of the object diameter

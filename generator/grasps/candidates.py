@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from generator import meshes
+from generator.geometry import meshes
 from generator.grasps import models
 
 MODEL_VERSION = 1  # part of the cache key: bump when sampling or the models change

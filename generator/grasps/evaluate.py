@@ -23,7 +23,8 @@ from pycocotools import mask as mask_utils
 from generator.evaluate.metrics import ABSENT, EvaluationError
 from generator.grasps.labelling import KINDS, view_file
 from generator.grasps.views import rectangle_corners
-from generator.writers import layout
+from generator.io import dataset_files
+from generator.io.jsonfile import read_json
 
 IOU_MIN = 0.25
 ANGLE_MAX_DEG = 30.0
@@ -126,10 +127,10 @@ def evaluate_grasps(dataset_dir: Path, coco: dict, predictions: list, tau: float
     truth, masks = {}, {}
     for image_id in sorted({p["image_id"] for p in predictions}):
         image = images[image_id]
-        path = layout.dataset_file(dataset_dir, str(Path(image["file_name"]).parent / view_file(image["view_id"])))
+        path = dataset_files.dataset_file(dataset_dir, str(Path(image["file_name"]).parent / view_file(image["view_id"])))
         if not path.is_file():
             raise EvaluationError(f"{path}: no grasp labels for image {image_id} (generate with grasps.enabled)")
-        record = layout.read_json(path)
+        record = read_json(path)
         truth[image_id] = {kind: [g for obj in record["objects"] for g in obj[kind] if g["score"] >= tau]
                            for kind in KINDS}
         masks[image_id] = [(ann["layer"], mask_utils.decode(ann["segmentation"]).astype(bool))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator import meshes
+from generator.geometry import meshes
 from generator.grasps.candidates import MEMO_SIZE, SamplingSettings, object_grasps
 from generator.grasps.scene import PlacedObject, SceneGrasps, convex_hulls, scene_grasps
 from generator.grasps.views import annotation_summary, view_grasps, world_record

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator.camera import project
+from generator.geometry.camera import project
 from generator.grasps.scene import SceneGrasps, WorldGrasps
 
 DIGITS = 6

@@ -14,7 +14,7 @@ import numpy as np
 from generator.config import LabelsConfig
 from generator.labels import layout
 from generator.labels.keypoints import keypoint_triplets, pose_record
-from generator.labels.superquadrics import canonical
+from generator.geometry.superquadrics import canonical
 from generator.labels.instances import VisibleInstance, coco_bbox, encode_rle, visible_instances
 from generator.labels.masks import ObjectMasks
 

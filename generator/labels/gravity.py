@@ -10,7 +10,7 @@ import numpy as np
 
 from generator.config import LabelsConfig
 from generator.labels import layout
-from generator.labels.raster import rasterize_depth
+from generator.geometry.raster import rasterize_depth
 
 GRAVITY_PIXEL_M = 0.002  # 2 mm per pixel over the bin footprint
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator.camera import project
-from generator.records import rounded
+from generator.geometry.camera import project
+from generator.io.jsonfile import rounded
 
 
 def keypoint_triplets(points_world: np.ndarray, K: np.ndarray, T_cam_from_world: np.ndarray, depth: np.ndarray,
@@ -16,7 +16,7 @@ def keypoint_triplets(points_world: np.ndarray, K: np.ndarray, T_cam_from_world:
 
     v = 0 (and x = y = 0): outside the image or behind the camera; v = 2: the pixel shows this
     object at the keypoint's depth (within ``depth_tol_m``); v = 1: inside the image but hidden.
-    ``dist``: the lens distortion the image was taken with (generator.lens).
+    ``dist``: the lens distortion the image was taken with (generator.geometry.lens).
     """
     height, width = depth.shape
     uv, z = project(K, T_cam_from_world, points_world, dist)

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from generator.camera import project_camera
-from generator.labels.raster import mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
+from generator.geometry.camera import project_camera
+from generator.geometry.raster import mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
 
 SCENE_IN_FRONT_TOLERANCE_M = 1e-4  # a surface touching the object (floor contact) does not hide it
 
@@ -37,7 +37,7 @@ def view_masks(instance_map: np.ndarray, meshes: dict[int, object], bin_mesh, K:
 
     ``depth`` is the rendered depth (0 = no hit); with it, background pixels (instance 0) nearer
     than the object count as scene in front of it, whatever mesh the render saw there. With a
-    ``lens`` (generator.lens) the meshes are rasterised on its pinhole canvas and remapped into the
+    ``lens`` (generator.geometry.lens) the meshes are rasterised on its pinhole canvas and remapped into the
     distorted image, as the render was.
     """
     height, width = instance_map.shape

@@ -21,9 +21,9 @@ from collections.abc import Iterable
 import numpy as np
 from scipy.special import ndtr
 
-from generator.basics import ConfigError
-from generator.camera import backproject, project_camera
-from generator.labels.raster import rasterize_depth, to_camera
+from generator.errors import ConfigError
+from generator.geometry.camera import backproject, project_camera
+from generator.geometry.raster import rasterize_depth, to_camera
 
 # Both angle terms diverge at grazing incidence (theta -> pi/2), where the model was not measured
 # (Nguyen et al. fit it up to about 70 degrees); the angle is clipped here.

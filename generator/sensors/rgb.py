@@ -10,8 +10,31 @@ the full well is reached where the noiseless image would clip.
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
-from generator.config import RgbSensorConfig
+from generator.schema import Section
+
+
+class RgbSensorConfig(Section):
+    """The colour camera's lens and sensor (docs/labels.md, "Lens distortion"); defaults of the noise
+    after a Sony Pregius-class machine-vision sensor."""
+
+    distortion: tuple[float, float, float, float, float] = Field(
+        (0.0, 0.0, 0.0, 0.0, 0.0), description="Brown-Conrady coefficients k1 k2 p1 p2 k3 (OpenCV order); every "
+                                               "label is distorted with them")
+    noise: bool = Field(False, description="shot and read noise in linear light before quantisation")
+    full_well_e: float = Field(10500.0, gt=0, le=1e7, description="electrons at the clipping level (shot noise: "
+                                                                  "Poisson in electrons)")
+    read_noise_e: float = Field(2.5, ge=0, le=1000, description="Gaussian read noise sigma in electrons")
+    vignetting: float = Field(0.0, ge=0, lt=1, description="light lost in the image corners (cos^4-like fall-off "
+                                                           "scaled to this share at the corner); 0 = off")
+    white_balance_error: float = Field(0.0, ge=0, lt=1, description="per image, red and blue gains off by up to "
+                                                                    "this share; 0 = off")
+
+    @property
+    def ideal(self) -> bool:
+        """True when the sensor adds nothing to the exposed light (the default)."""
+        return not (self.noise or self.vignetting or self.white_balance_error)
 
 
 def vignetting_gain(height: int, width: int, K: np.ndarray, share_lost_in_corner: float) -> np.ndarray:

@@ -13,7 +13,7 @@ import math
 import cv2
 import numpy as np
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 
 IR_WHITE = 230  # the left view's 99th percentile maps here (an auto-exposed IR camera, a little headroom)
 EXPOSURE_PERCENTILE = 99.0

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.basics import MeshError
+from generator.errors import MeshError
 from generator.paths import REPO_ROOT
-from generator.writers.atomic import write_bytes
+from generator.io.atomic import write_bytes
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf")
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}

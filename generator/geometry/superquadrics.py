@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 from scipy.special import beta
 
-from generator.shapes import capped_ring_mesh
+from generator.geometry.shapes import capped_ring_mesh
 
 EPS_RANGE = (0.1, 2.0)  # canonical labels keep both exponents here
 SIMILAR_REL_TOL = 0.02  # scales (or exponents) this close count as equal for the similarity rules

@@ -10,7 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from generator.writers import atomic
+from generator.errors import DatasetError, OutputError
+from generator.io import atomic
+from generator.io.jsonfile import read_json
 
 MARKER = ".binsynth-dataset"
 RUN = "run.json"
@@ -21,30 +23,6 @@ SCENES = "scenes"
 SCENE_RECORD = "scene.json"
 SCENE_TIMING = "timing.json"
 PARTIAL_SUFFIX = ".partial"
-
-
-class OutputError(RuntimeError):
-    """The output directory cannot be used."""
-
-
-class DatasetError(RuntimeError):
-    """A dataset that cannot be read (a file missing or damaged, a path leaving it), or shards that
-    cannot be merged; the message is one line naming the file."""
-
-
-def read_json(path: Path):
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"), parse_constant=_refuse_constant)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    except (ValueError, RecursionError) as exc:  # also cut short, binary or absurdly nested
-        raise DatasetError(f"{path}: not valid JSON ({str(exc).splitlines()[0][:120] or type(exc).__name__})") from None
-
-
-def _refuse_constant(name: str):
-    raise ValueError(f"{name} is not a number JSON allows")
 
 
 def dataset_file(root: Path, relative) -> Path:
@@ -193,11 +171,3 @@ def _remove_leftovers(out: Path) -> None:
             shutil.rmtree(partial)
     for temp in list(out.glob(".*.tmp*")) + list((out / SCENES).glob("*/.*.tmp*")):
         temp.unlink()
-
-
-def load_dataset_config(root: Path):
-    """The dataset's saved config (tools that rebuild meshes from the recipes, such as the BOP
-    export and ADD, resolve it to its library)."""
-    from generator.config import load_config
-
-    return load_config(Path(root) / CONFIG)

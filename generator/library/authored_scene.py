@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 
 ROLES = ("bin", "table", "spawn_volume", "camera", "light")
 RIM_CLEARANCE_M = 0.001  # a centre of mass this close to the rim's height lies on the rim, not in the bin
 
 
 @dataclass(frozen=True)
-class SceneTemplate:
+class AuthoredScene:
     blend: Path
     bin_vertices: np.ndarray  # world frame, metres
     bin_faces: np.ndarray
@@ -93,14 +93,14 @@ def description_path(blend: Path) -> Path:
     return Path(str(blend) + ".json")
 
 
-def load_scene_template(blend: str) -> SceneTemplate:
+def load_authored_scene(blend: str) -> AuthoredScene:
     path = Path(blend)
     if not path.is_file():
         raise ConfigError(f"{path}: scene template not found")
     described = description_path(path)
     try:
         data = json.loads(described.read_text(encoding="utf-8"))
-        template = SceneTemplate(path, np.asarray(data["bin"]["vertices"], float), np.asarray(data["bin"]["faces"], int),
+        template = AuthoredScene(path, np.asarray(data["bin"]["vertices"], float), np.asarray(data["bin"]["faces"], int),
                                  tuple(tuple(c) for c in data["spawn_box"]) if data["spawn_box"] else None,
                                  [np.asarray(c, float) for c in data["cameras"]], bool(data["has_lights"]))
     except FileNotFoundError:

@@ -40,12 +40,14 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from generator.datasets import record_files
-from generator.labels.raster import rasterize_depth
+from generator.geometry.raster import rasterize_depth
 from generator.library import resolve
-from generator.writers import atomic, layout
-from generator.writers.bop import depth_note, export_into_new_dir
-from generator.writers.images import read_depth_exr, read_instance_png, read_rgb_png, write_rgb_png
-from generator.writers.layout import DatasetError
+from generator.io import atomic, dataset_files
+from generator.exports.bop import depth_note, export_into_new_dir
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png, write_rgb_png
+from generator.errors import DatasetError
+from generator.io.jsonfile import read_json
+from generator.reader import load_dataset_config
 
 CM_PER_M = 100.0
 EXPORT_RECORD = "export_info.json"
@@ -157,21 +159,21 @@ def export_metagraspnet(root: Path, out: Path, depth: str = "ground_truth") -> d
 
 
 def _write(root: Path, out: Path, coco: dict, depths: dict[int, Path], source: str) -> dict:
-    config = layout.load_dataset_config(root)
-    library = resolve(config, str(root / layout.CONFIG))
+    config = load_dataset_config(root)
+    library = resolve(config, str(root / dataset_files.CONFIG))
     by_image: dict[int, list] = {}
     for ann in coco["annotations"]:
         by_image.setdefault(ann["image_id"], []).append(ann)
     scenes = sorted({im["scene_id"] for im in coco["images"]})
     for scene_id in scenes:
-        record = layout.read_scene_record(root, scene_id)
+        record = dataset_files.read_scene_record(root, scene_id)
         recipe = {o["instance_id"]: o for o in record["recipe"]["objects"]}
         poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
         ids = sorted(poses)
         size = max(ids, default=0)
         meshes = {i: library.mesh(recipe[i]["template"], recipe[i]["dimensions"]) for i in ids}
         keypoints = {i: library.keypoints(recipe[i]["template"], recipe[i]["dimensions"])[1] for i in ids}
-        grasps = layout.read_json(layout.dataset_file(root, record["grasps"]["file"])) if record.get("grasps") else None
+        grasps = read_json(dataset_files.dataset_file(root, record["grasps"]["file"])) if record.get("grasps") else None
         scene_dir = out / scene_dir_name(scene_id)
         scene_dir.mkdir()
         for image in [im for im in coco["images"] if im["scene_id"] == scene_id]:
@@ -186,7 +188,7 @@ def _write(root: Path, out: Path, coco: dict, depths: dict[int, Path], source: s
             for path, shape in ((instance_file, instances.shape), (depths[image["id"]], depth.shape)):
                 if shape != (h, w):
                     raise DatasetError(f"{path}: image size differs from its record ({w}x{h})")
-            order = layout.read_json(layout.dataset_file(root, layout.view_files(scene_id, view)["order"]))["objects"]
+            order = read_json(dataset_files.dataset_file(root, dataset_files.view_files(scene_id, view)["order"]))["objects"]
             anns = {a["instance_id"]: a for a in by_image.get(image["id"], [])}
 
             category = np.zeros(size + 1, np.uint16)

@@ -17,14 +17,15 @@ from typing import Mapping
 import numpy as np
 import trimesh
 
-from generator import meshes, object_geometry
-from generator.basics import ConfigError
+from generator.geometry import meshes
+from generator.library import object_geometry
+from generator.errors import ConfigError
 from generator.config import Config
-from generator.labels.superquadric_fit import FitSettings, MeshFit, cached_mesh_fit
-from generator.labels.superquadrics import EPS_RANGE, canonical
-from generator.object_geometry import Geometry
-from generator.scene_template import SceneTemplate, load_scene_template
-from generator.template_schema import ObjectTemplate, parse_template, read_yaml, shipped_templates
+from generator.geometry.superquadric_fit import FitSettings, MeshFit, cached_mesh_fit
+from generator.geometry.superquadrics import EPS_RANGE, canonical
+from generator.library.object_geometry import Geometry
+from generator.library.authored_scene import AuthoredScene, load_authored_scene
+from generator.library.templates import ObjectTemplate, parse_template, read_yaml, shipped_templates
 
 USER_CATEGORY_BASE = 1000  # user classes without a category_id get 1000, 1001, ... in name order
 DEFAULT_USER_MATERIAL = {"palette": [[0.55, 0.55, 0.58], [0.15, 0.15, 0.17], [0.75, 0.6, 0.2], [0.2, 0.35, 0.6]],
@@ -38,10 +39,10 @@ class Library:
     the authored scene template (or None) and the superquadric fit settings."""
 
     def __init__(self, templates: Mapping[str, ObjectTemplate], user_classes: tuple[str, ...],
-                 scene_template: SceneTemplate | None, fit_settings: FitSettings):
+                 authored_scene: AuthoredScene | None, fit_settings: FitSettings):
         self.templates = MappingProxyType(dict(templates))
         self.user_classes = user_classes
-        self.scene_template = scene_template
+        self.authored_scene = authored_scene
         self.fit_settings = fit_settings
         # a scene's objects are asked for by recipe, physics and labels: memoise them, bounded for long runs
         self._geometry = lru_cache(maxsize=64)(self._build_geometry)
@@ -143,7 +144,7 @@ def resolve(config: Config, source: str = "config") -> Library:
     if config.bin.template_blend and config.render.distractors[1] > 0:  # they stand on the built-in table
         raise ConfigError(f"{source}: render.distractors: not with bin.template_blend (an authored scene has its own "
                           "things around the bin)")
-    scene = load_scene_template(config.bin.template_blend) if config.bin.template_blend else None
+    scene = load_authored_scene(config.bin.template_blend) if config.bin.template_blend else None
     fit = replace(FitSettings(), max_parts=config.labels.superquadric_max_parts,
                   min_volume_share=config.labels.superquadric_min_volume_share)
     library = Library(templates, tuple(user), scene, fit)

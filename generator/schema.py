@@ -1,21 +1,16 @@
-"""Leaf module: the error types and small value types that every other module shares.
-
-It imports nothing from ``generator``, so any module can use it without an import cycle.
-"""
+"""What every typed schema (the config, object templates) is built from: the strict base model and
+the value types. Imports nothing from ``generator``."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import AfterValidator
+from pydantic import AfterValidator, BaseModel, ConfigDict
 
 
-class ConfigError(ValueError):
-    """A config problem, phrased as one line for the user."""
-
-
-class MeshError(ConfigError):
-    """A mesh file that cannot be used as it is; the message is one line naming the file."""
+class Section(BaseModel):
+    # NaN and infinities pass every bound check silently (NaN > 0 is False), so no field takes them
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _range_check(lo_name: str, hi_name: str):

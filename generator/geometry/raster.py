@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from generator.camera import project_camera
+from generator.geometry.camera import project_camera
 
 NEAR_Z = 1e-4
 

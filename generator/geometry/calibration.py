@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from generator.basics import ConfigError
+from generator.errors import ConfigError
 
 # Models whose all-zero coefficients mean a plain pinhole. A fisheye model is not a pinhole even
 # with zero coefficients (r = f * theta), so those are refused outright.
@@ -23,7 +23,7 @@ _FISHEYE = {"equidistant", "fisheye", "kannala_brandt"}
 # OpenCV's distortion vector length tells its model (cv::calibrateCamera's flags).
 _OPENCV_MODELS = {0: "pinhole", 4: "plumb_bob", 5: "plumb_bob", 8: "rational_polynomial",
                   12: "opencv_thin_prism", 14: "opencv_tilted"}
-BROWN_CONRADY_TERMS = 5  # k1 k2 p1 p2 k3: what the renderer's lens model takes (generator.lens)
+BROWN_CONRADY_TERMS = 5  # k1 k2 p1 p2 k3: what the renderer's lens model takes (generator.geometry.lens)
 # The config's own resolution bounds (CameraConfig.width/height).
 _MIN_SIZE, _MAX_SIZE = 8, 8192
 

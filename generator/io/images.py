@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import OpenEXR
 
-from generator.writers.atomic import write_bytes, write_via_temp
-from generator.writers.layout import DatasetError
+from generator.io.atomic import write_bytes, write_via_temp
+from generator.errors import DatasetError
 
 DEPTH_CHANNEL = "Y"  # a single luminance channel: OpenCV and Blender read it as a grey image
 

@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from generator.camera import project_camera
-from generator.writers import layout
-from generator.writers.images import read_rgb_png, write_rgb_png
+from generator.geometry.camera import project_camera
+from generator.io import dataset_files
+from generator.io.images import read_rgb_png, write_rgb_png
 
 CONTACT_SHEET = "contact_sheet.png"
 
@@ -83,7 +83,7 @@ def _draw_grasps(canvas: np.ndarray, grasps: dict, scale: int) -> None:
 def _draw_superquadric(canvas: np.ndarray, part: dict, K: np.ndarray, dist: np.ndarray) -> None:
     """Project a camera-frame superquadric's latitude and longitude lines as a thin wireframe, through
     the image's lens distortion."""
-    from generator.labels.superquadrics import Superquadric
+    from generator.geometry.superquadrics import Superquadric
 
     sq = Superquadric(part["eps1"], part["eps2"], tuple(part["scale"]), np.asarray(part["R"]), np.asarray(part["t"]))
     rings, segments = 6, 24
@@ -114,7 +114,7 @@ def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views
                    superquadrics: bool = False) -> list[Path]:
     """Overlay per view into ``out_dir`` plus ``contact_sheet.png``; returns the written paths.
     The folder appears (or replaces an earlier preview folder) only when every file is written."""
-    with layout.new_output_dir(out_dir, replaces=CONTACT_SHEET) as staging:
+    with dataset_files.new_output_dir(out_dir, replaces=CONTACT_SHEET) as staging:
         written = _write_previews(dataset_dir, coco, staging, max_sheet_views, superquadrics)
     return [out_dir / path.name for path in written]
 
@@ -126,7 +126,7 @@ def _write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_view
         by_image.setdefault(ann["image_id"], []).append(ann)
     written, tiles = [], []
     for image in coco["images"]:
-        picture = overlay(read_rgb_png(layout.dataset_file(dataset_dir, image["file_name"])), image,
+        picture = overlay(read_rgb_png(dataset_files.dataset_file(dataset_dir, image["file_name"])), image,
                           by_image.get(image["id"], []), superquadrics)
         path = out_dir / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png"
         write_rgb_png(path, picture)

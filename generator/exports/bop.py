@@ -30,15 +30,17 @@ from pycocotools import mask as mask_utils
 from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
-from generator import object_geometry
-from generator.labels.raster import rasterize_depth
+from generator.library import object_geometry
+from generator.geometry.raster import rasterize_depth
 from generator.datasets import record_files
 from generator.library import resolve
-from generator.meshes import appearance
-from generator.template_schema import ObjectTemplate
-from generator.writers import atomic, layout
-from generator.writers.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
-from generator.writers.layout import DatasetError
+from generator.geometry.meshes import appearance
+from generator.library.templates import ObjectTemplate
+from generator.io import atomic, dataset_files
+from generator.io.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
+from generator.errors import DatasetError
+from generator.io.jsonfile import read_json
+from generator.reader import load_dataset_config
 
 DEPTH_SCALE_MM = 0.1  # uint16 depth in 0.1 mm: up to 6.5 m
 SPLIT = "train_pbr"
@@ -200,7 +202,7 @@ def depth_files(root: Path, coco: dict, source: str) -> dict[int, Path]:
     if source == "sensor" and lacking:
         raise DatasetError(f"{root}: no sensor depth (image {lacking[0]} has no sensor_depth_file; "
                            "generate with sensor.depth.model set)")
-    return {im["id"]: layout.dataset_file(root, im[key]) for im in coco["images"]}
+    return {im["id"]: dataset_files.dataset_file(root, im[key]) for im in coco["images"]}
 
 
 def depth_note(config, source: str) -> str:
@@ -210,9 +212,9 @@ def depth_note(config, source: str) -> str:
 def export_into_new_dir(root: Path, out: Path, depth: str, write) -> dict:
     """Both exports: ``write(root, staging, coco, depth files, depth)`` fills a staging folder that
     becomes the new directory ``out`` only when complete; returns its counts."""
-    coco = layout.read_json(root / layout.ANNOTATIONS)
+    coco = read_json(root / dataset_files.ANNOTATIONS)
     depths = depth_files(root, coco, depth)
-    with layout.new_output_dir(out) as staging:
+    with dataset_files.new_output_dir(out) as staging:
         return write(root, staging, coco, depths, depth)
 
 
@@ -223,8 +225,8 @@ def export_bop(root: Path, out: Path, depth: str = "ground_truth") -> dict:
 
 
 def _write_bop(root: Path, out: Path, coco: dict, depths: dict[int, Path], source: str) -> dict:
-    config = layout.load_dataset_config(root)
-    library = resolve(config, str(root / layout.CONFIG))
+    config = load_dataset_config(root)
+    library = resolve(config, str(root / dataset_files.CONFIG))
     categories = {c["id"]: c for c in coco["categories"]}
     by_image: dict[int, list] = {}
     for ann in coco["annotations"]:
@@ -233,7 +235,7 @@ def _write_bop(root: Path, out: Path, coco: dict, depths: dict[int, Path], sourc
     models_info, camera = {}, {}
     scenes = sorted({im["scene_id"] for im in coco["images"]})
     for scene_id in scenes:
-        record = layout.read_scene_record(root, scene_id)
+        record = dataset_files.read_scene_record(root, scene_id)
         recipe_objects = {o["instance_id"]: o for o in record["recipe"]["objects"]}
         poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
         meshes, obj_ids, shifts = {}, {}, {}

@@ -8,7 +8,7 @@ then sigma and the outlier share are re-estimated. Local minima are escaped by r
 similarity candidates (docs/labels.md, "Superquadrics"): the dual shape, and the z axis swapped with x or y (axis
 mismatch); the candidate with the highest likelihood wins.
 
-A mesh: its convex decomposition (coacd, ``generator.meshes``) splits it into parts; points
+A mesh: its convex decomposition (coacd, ``generator.geometry.meshes``) splits it into parts; points
 sampled on the original surface go to their nearest part; parts below a volume share are dropped
 and the smallest are merged until at most ``max_parts`` remain; each part is fitted.
 """
@@ -24,8 +24,8 @@ import trimesh
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from generator import meshes
-from generator.labels.superquadrics import EPS_RANGE, Superquadric, canonical, duality_scale_factor, fit_quality
+from generator.geometry import meshes
+from generator.geometry.superquadrics import EPS_RANGE, Superquadric, canonical, duality_scale_factor, fit_quality
 
 FIT_VERSION = 2  # part of the cache key: bump when the fitting changes its results
 
@@ -330,7 +330,7 @@ def cache_key(digest: str, settings: FitSettings) -> str:
 
 
 def cached_mesh_fit(mesh: trimesh.Trimesh, settings: FitSettings = FitSettings(), cache_dir=None) -> MeshFit:
-    """``fit_mesh`` of a watertight mesh in its own frame, cached by its content (generator.meshes)."""
+    """``fit_mesh`` of a watertight mesh in its own frame, cached by its content (generator.geometry.meshes)."""
     key = cache_key(meshes.mesh_digest(mesh), settings)
     found = meshes.cached_json("sqfit", key)
     if found is None:

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from generator import object_geometry
+from generator.library import object_geometry
 from generator.config import MAX_OBJECTS, SensorConfig
 from generator.labels.annotate import ViewLabels
-from generator.labels.superquadrics import canonical, fit_quality
+from generator.geometry.superquadrics import canonical, fit_quality
 from generator.library import Library
 from generator.recipe import SceneRecipe, View
-from generator.records import rounded
+from generator.io.jsonfile import rounded
 
 MAX_VIEWS_PER_SCENE = 1000
 MAX_INSTANCES_PER_VIEW = MAX_OBJECTS + 1  # instance ids run from 1 to MAX_OBJECTS

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from generator.basics import ConfigError
-from generator.camera import Intrinsics, distort_normalized, fold_radius
+from generator.errors import ConfigError
+from generator.geometry.camera import Intrinsics, distort_normalized, fold_radius
 
 ROUND_TRIP_TOLERANCE_PX = 1e-3  # undistorted pixel centres must distort back to themselves
 MAX_CANVAS_GROWTH = 4.0  # a pinhole canvas more than 4x the image's pixels: the lens is too wide to render this way

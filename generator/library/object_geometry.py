@@ -20,11 +20,12 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from generator import meshes, shapes
-from generator.basics import ConfigError, Vector3
-from generator.labels.superquadric_fit import MeshFit
-from generator.labels.superquadrics import Superquadric
-from generator.template_schema import ObjectTemplate, Symmetry
+from generator.geometry import meshes, shapes
+from generator.errors import ConfigError
+from generator.schema import Vector3
+from generator.geometry.superquadric_fit import MeshFit
+from generator.geometry.superquadrics import Superquadric
+from generator.library.templates import ObjectTemplate, Symmetry
 
 SYMMETRY_MATCH_TOL = 0.05  # a symmetry must map each keypoint within this share of the object size onto one
 # A render mesh stands in for the template's mesh when 95% of each one's vertices lie within this

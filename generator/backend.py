@@ -7,15 +7,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-def rounded(values, digits: int = 9):
-    """Nested lists of floats (or an array) rounded for JSON: stable text, no float noise."""
-    if isinstance(values, np.ndarray):
-        values = values.tolist()
-    if isinstance(values, (list, tuple)):
-        return [rounded(v, digits) for v in values]
-    return round(float(values), digits)
-
-
 class SceneError(RuntimeError):
     """A scene that cannot be produced (e.g. every object fell out of the bin)."""
 
@@ -36,7 +27,7 @@ class SceneSkippedWarning(UserWarning):
 
 @dataclass
 class PinholeView:
-    """The ideal pinhole render a distorted view was remapped from (generator.lens)."""
+    """The ideal pinhole render a distorted view was remapped from (generator.geometry.lens)."""
 
     K: np.ndarray
     depth: np.ndarray

@@ -49,7 +49,7 @@ def intrinsics_from_config(camera) -> Intrinsics:
     values = (camera.width, camera.height, float(fx), float(fy), float(cx), float(cy))
     if getattr(camera, "calibration", None) is None:
         return Intrinsics(*values)
-    from generator.calibration import load_calibration
+    from generator.geometry.calibration import load_calibration
 
     # The config's fields were filled from the file when it was validated; the file gives its model.
     calibration = load_calibration(camera.calibration)

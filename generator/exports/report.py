@@ -11,8 +11,9 @@ import matplotlib
 matplotlib.use("Agg")  # files only, never a window
 import matplotlib.pyplot as plt  # noqa: E402
 
-from generator.writers import atomic, layout  # noqa: E402
-from generator.writers.preview import write_previews  # noqa: E402
+from generator.io import atomic, dataset_files  # noqa: E402
+from generator.exports.preview import write_previews  # noqa: E402
+from generator.io.jsonfile import read_json
 
 LAYER_NAMES = {0: "top", 1: "secondary", 2: "interlock", 3: "others"}
 PAGE = "index.html"
@@ -44,21 +45,21 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     """Write ``report/index.html`` (and its PNGs) for the dataset at ``root``; returns the page path.
     The folder appears (or replaces an earlier report) only when every file is written."""
     out = out or root / "report"
-    with layout.new_output_dir(out, replaces=PAGE) as staging:
+    with dataset_files.new_output_dir(out, replaces=PAGE) as staging:
         _write_report(root, staging)
     return out / PAGE
 
 
 def _write_report(root: Path, out: Path) -> None:
-    coco = layout.read_json(root / layout.ANNOTATIONS)
-    manifest = layout.read_json(root / layout.MANIFEST)
+    coco = read_json(root / dataset_files.ANNOTATIONS)
+    manifest = read_json(root / dataset_files.MANIFEST)
     names = {c["id"]: c["name"] for c in coco["categories"]}
     annotations, images = coco["annotations"], coco["images"]
     scenes = sorted({im["scene_id"] for im in images})
 
     objects_per_class = Counter()
     for scene_id in scenes:
-        for obj in layout.read_scene_record(root, scene_id)["objects"]:
+        for obj in dataset_files.read_scene_record(root, scene_id)["objects"]:
             objects_per_class[names.get(obj["category_id"], str(obj["category_id"]))] += 1
     classes = sorted(objects_per_class)
     _bar(out / "objects_per_class.png", classes, [objects_per_class[c] for c in classes],
@@ -73,9 +74,9 @@ def _write_report(root: Path, out: Path) -> None:
          "Annotations per layer", "annotations")
     render_times = []
     for scene_id in scenes:
-        timing = root / layout.SCENES / layout.scene_dir_name(scene_id) / layout.SCENE_TIMING
+        timing = root / dataset_files.SCENES / dataset_files.scene_dir_name(scene_id) / dataset_files.SCENE_TIMING
         if timing.is_file():
-            render_times += layout.read_json(timing)["render_s_per_view"]
+            render_times += read_json(timing)["render_s_per_view"]
     if render_times:
         _histogram(out / "render_time.png", render_times, 20, "Render time per view", "seconds")
     write_previews(root, {**coco, "images": images[:12]}, out / "previews")
