@@ -145,17 +145,17 @@ class BinConfig(Section):
     def _from_klt(cls, data):
         if not isinstance(data, dict) or data.get("klt") is None:
             return data
-        from generator.geometry import shapes
+        from generator.geometry import bins
 
         data = dict(data)
         data["klt"] = str(data["klt"])  # YAML reads `klt: 6147` as a number
-        if data["klt"] not in shapes.KLT_SIZES:
+        if data["klt"] not in bins.KLT_SIZES:
             return data  # the field's own check names the known sizes
-        size = shapes.KLT_SIZES[data["klt"]]
+        size = bins.KLT_SIZES[data["klt"]]
         for key, value in (("outer_length_m", size.length_m), ("outer_width_m", size.width_m),
-                           ("height_m", size.height_m), ("wall_thickness_m", shapes.KLT_WALL_M),
-                           ("floor_thickness_m", shapes.KLT_FLOOR_M), ("draft_angle_deg", shapes.KLT_DRAFT_DEG),
-                           ("corner_radius_m", shapes.KLT_CORNER_RADIUS_M)):
+                           ("height_m", size.height_m), ("wall_thickness_m", bins.KLT_WALL_M),
+                           ("floor_thickness_m", bins.KLT_FLOOR_M), ("draft_angle_deg", bins.KLT_DRAFT_DEG),
+                           ("corner_radius_m", bins.KLT_CORNER_RADIUS_M)):
             given = data.get(key)
             if given is not None and not (isinstance(given, (int, float)) and math.isclose(given, value, abs_tol=1e-12)):
                 raise ValueError(f"{key} is {given!r} but klt {data['klt']} has {value!r}: leave {key} out")

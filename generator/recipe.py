@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import trimesh
 
-from generator.geometry import shapes
+from generator.geometry import bins, shapes
 from generator.errors import ConfigError
 from generator.schema import Vector3
 from generator.geometry.camera import Intrinsics, intrinsics_from_config, look_at, spherical_cap_position
@@ -35,7 +35,7 @@ class BinParams:
     color: tuple[float, float, float]
     roughness: float
     template_blend: str | None = None  # an authored scene (generator.library.authored_scene) replaces the procedural bin
-    klt: str | None = None  # a VDA KLT (generator.geometry.shapes.klt_mesh) of the size above, in place of the plain container
+    klt: str | None = None  # a VDA KLT (generator.geometry.bins.klt_mesh) of the size above, in place of the plain container
     # the scene's bin and table surfaces, drawn with the finishes (sample_surfaces)
     surface: MaterialParams | None = None
     table_surface: MaterialParams | None = None
@@ -45,14 +45,14 @@ class BinParams:
     def mesh(self):
         if self.template_blend:
             return self.authored_scene.bin_mesh()
-        build = shapes.klt_mesh if self.klt else shapes.bin_mesh
+        build = bins.klt_mesh if self.klt else bins.bin_mesh
         return build(self.outer_length_m, self.outer_width_m, self.height_m, self.wall_thickness_m,
                      self.floor_thickness_m, self.draft_angle_deg, self.corner_radius_m)
 
     def _wall_footprint(self) -> tuple[float, float]:
         """Outer length and width of the wall's top edge (inside a KLT's stacking rim)."""
         if self.klt:
-            return shapes.klt_shell_footprint(self.outer_length_m, self.outer_width_m, self.corner_radius_m)[:2]
+            return bins.klt_shell_footprint(self.outer_length_m, self.outer_width_m, self.corner_radius_m)[:2]
         return self.outer_length_m, self.outer_width_m
 
     def centre_xy(self) -> tuple[float, float]:
@@ -82,7 +82,7 @@ class BinParams:
         """Half extents (x, y) of the floor (around centre_xy) that objects are spawned over."""
         if self.template_blend:
             return self.authored_scene.spawn_half_extents()
-        return shapes.bin_inner_floor_half_extents(*self._wall_footprint(), self.height_m,
+        return bins.bin_inner_floor_half_extents(*self._wall_footprint(), self.height_m,
                                                    self.wall_thickness_m, self.floor_thickness_m, self.draft_angle_deg)
 
 

@@ -222,11 +222,11 @@ def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
     """Model a bin off-centre in the open scene, tag it, a spawn volume and a rig camera in the
     panel, save the template; a headless run then drops into that bin and renders from that camera."""
     module, config = addon
-    from generator.geometry import shapes
+    from generator.geometry import bins
     from generator.config import validate
     from generator.library.authored_scene import load_authored_scene
 
-    tray = shapes.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 1.0, 0.02)
+    tray = bins.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 1.0, 0.02)
     mesh = bpy.data.meshes.new("my_tray")
     mesh.from_pydata(tray.vertices.tolist(), [], tray.faces.tolist())
     tray_obj = bpy.data.objects.new("my_tray", mesh)
@@ -274,13 +274,13 @@ def test_an_authored_table_collides_and_authored_lights_replace_binsynths(addon,
     """A tagged table inside the tray, as a shelf, holds the dropped objects at its height (the
     tray's floor lies 5 cm lower); with a tagged light the scene keeps its own lights and world."""
     module, config = addon
-    from generator.geometry import shapes
+    from generator.geometry import bins
     from generator.blender import backend
     from generator.config import validate
     from generator.library import resolve
     from generator.recipe import sample_scene_recipe
 
-    tray = shapes.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 0.0, 0.02)
+    tray = bins.bin_mesh(0.36, 0.3, 0.12, 0.006, 0.008, 0.0, 0.02)
     mesh = bpy.data.meshes.new("my_tray")
     mesh.from_pydata(tray.vertices.tolist(), [], tray.faces.tolist())
     tray_obj = bpy.data.objects.new("my_tray", mesh)

@@ -260,12 +260,12 @@ def test_textured_mesh_renders_its_colours_where_pose_and_k_put_them(tmp_path, k
 def test_klt_has_its_size_closed_pieces_open_handles_and_exact_inner_walls(name):
     import trimesh
 
-    from generator.geometry import shapes
+    from generator.geometry import bins
     from generator.recipe import BinParams
 
     config = validate({"bin": {"klt": name}}, "klt")
     b = BinParams(**config.bin.model_dump())
-    size = shapes.KLT_SIZES[name]
+    size = bins.KLT_SIZES[name]
     mesh = b.mesh()
     assert np.allclose(mesh.bounds, [[-size.length_m / 2, -size.width_m / 2, 0], [size.length_m / 2, size.width_m / 2,
                                                                                   size.height_m]])
@@ -276,7 +276,7 @@ def test_klt_has_its_size_closed_pieces_open_handles_and_exact_inner_walls(name)
         hits, _, _ = ray.intersects_location([origin], [direction], multiple_hits=True)
         return hits[np.argmin(np.linalg.norm(hits - origin, axis=1))] if len(hits) else None
 
-    handle_z = size.height_m - shapes.KLT_HANDLE_TOP_BELOW_RIM_M - shapes.KLT_HANDLE_HEIGHT_M / 2
+    handle_z = size.height_m - bins.KLT_HANDLE_TOP_BELOW_RIM_M - bins.KLT_HANDLE_HEIGHT_M / 2
     # through both handle openings along x: nothing in the way; beside the openings, the walls
     assert first_hit([1.0, 0.0, handle_z], [-1.0, 0.0, 0.0]) is None
     assert first_hit([1.0, 0.5 * size.width_m - 0.04, handle_z], [-1.0, 0.0, 0.0]) is not None

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.geometry import shapes
+from generator.geometry import bins
 from generator.config import Config, validate
 from generator.library import resolve
 from generator.recipe import sample_dimensions, sample_scene_recipe
@@ -47,10 +47,10 @@ def test_at_least_ten_procedural_classes_with_unique_ids():
 
 def test_bin_is_a_closed_container_with_the_requested_footprint():
     length, width, height, wall, floor, draft = 0.6, 0.4, 0.175, 0.006, 0.006, 2.0
-    mesh = shapes.bin_mesh(length, width, height, wall, floor, draft, 0.03)
+    mesh = bins.bin_mesh(length, width, height, wall, floor, draft, 0.03)
     assert mesh.is_watertight and mesh.is_volume
     assert np.allclose(mesh.bounds, [[-length / 2, -width / 2, 0], [length / 2, width / 2, height]])
-    hx, hy = shapes.bin_inner_floor_half_extents(length, width, height, wall, floor, draft)
+    hx, hy = bins.bin_inner_floor_half_extents(length, width, height, wall, floor, draft)
     # a ray straight down inside the floor footprint hits the floor top first
     hits, _, _ = mesh.ray.intersects_location([[0.9 * hx, 0.5 * hy, 1.0]], [[0, 0, -1]])
     assert np.isclose(hits[:, 2].max(), floor)
@@ -131,7 +131,7 @@ def test_an_authored_bin_holds_what_lies_above_its_floor_and_walls_not_what_lies
     from generator.library.authored_scene import AuthoredScene
 
     length, width, height, wall, floor = 0.36, 0.3, 0.12, 0.006, 0.008
-    tray = shapes.bin_mesh(length, width, height, wall, floor, 0.0, 0.02)
+    tray = bins.bin_mesh(length, width, height, wall, floor, 0.0, 0.02)
     tray.apply_translation((0.4, -0.1, 0.0))
     template = AuthoredScene(None, np.asarray(tray.vertices), np.asarray(tray.faces), None, [], False)
     inner_x = length / 2 - wall
