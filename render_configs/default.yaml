@@ -14,7 +14,7 @@ camera:
   sensor_width_mm: 4.8
   elevation_deg: [55, 90]
   distance_m: [0.85, 1.15]
-  exposure: auto  # metered per view on the bin interior, like an industrial camera (README "Appearance")
+  exposure: auto  # metered per view on the bin interior, like an industrial camera (docs/appearance.md, "Exposure")
 bin:
   klt: "6147"  # a VDA KLT 6147 (600 x 400 x 147 mm) with rim, ribs and handle openings
   color: [0.16, 0.22, 0.32]  # blue-grey polypropylene (linear RGB)
