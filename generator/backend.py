@@ -1,10 +1,17 @@
-"""Plain records passed across the Blender seam: numpy arrays and numbers only."""
+"""The Blender seam: what a backend does (``Backend``) and the plain records it passes across,
+numpy arrays and numbers only."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Iterator, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from generator.config import Config
+    from generator.library import Library
+    from generator.recipe import SceneRecipe
 
 
 class SceneError(RuntimeError):
@@ -68,3 +75,20 @@ class SceneResult:
     physics: PhysicsResult
     views: list[RenderedView] = field(default_factory=list)
     build_seconds: float = 0.0
+
+
+class Backend(Protocol):
+    """What the pipeline asks of a renderer: ``generator.blender.backend`` (the module), or any object
+    with these methods (tests run a pure-numpy one)."""
+
+    def build_and_drop(self, recipe: SceneRecipe, config: Config, library: Library) -> tuple[object, PhysicsResult, float]:
+        """Build the scene and drop its objects: (the scene render_views is given, the settled poses, build seconds).
+        Raises ``UnsettledScene`` for a pile that does not settle."""
+
+    def render_views(self, scene: object, recipe: SceneRecipe, config: Config,
+                     scratch_dir: str) -> Iterator[RenderedView]:
+        """The recipe's views of the dropped scene, in order; each with its infrared pair when the
+        depth sensor needs one (``generator.sensors.DEPTH_SENSORS``)."""
+
+    def blender_version(self) -> str:
+        """What rendered the views, for the manifest."""

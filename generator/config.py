@@ -18,7 +18,10 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_s
 
 from generator.errors import ConfigError
 from generator.schema import FloatRange, IntRange, Section
+from generator.sensors import DEPTH_SENSORS
+from generator.sensors.measurement import DepthRange
 from generator.sensors.rgb import RgbSensorConfig
+from generator.sensors.structured_light import MaterialResponse
 
 # The CC0 world HDRIs that ship inside the bpy wheel (datafiles/studiolights/world).
 MAX_OBJECTS = 999  # annotation ids are image_id * 1000 + instance_id (annotations/coco.py)
@@ -414,58 +417,20 @@ class GraspsConfig(Section):
         return self
 
 
-class DepthSensorConfig(Section):
-    """A depth camera's measurement beside the ground-truth depth (docs/labels.md, "Sensor depth")."""
+def _depth_models() -> str:
+    described = [f"'{name}' ({sensor.summary})" for name, sensor in DEPTH_SENSORS.items()]
+    return ", ".join(described[:-1]) + " or " + described[-1]
 
-    model: Literal["none", "structured_light", "stereo"] = Field(
-        "none", description="'none' (ground truth only), 'structured_light' (a projector beside the camera: "
-                            "shadow holes, Kinect-style noise, quantised disparity) or 'stereo' (an IR stereo pair "
-                            "with a dot projector, matched by OpenCV's semi-global matching)")
-    range_m: FloatRange = Field((0.3, 4.0), description="depths outside this range return nothing (0)")
-    # structured light: defaults after PrimeSense-class sensors (Kinect v1, Xtion): 75 mm baseline,
-    # 1/8-pixel disparity steps; noise model of Nguyen, Izadi and Lovell (3DIMPVT 2012)
-    projector_baseline_m: float = Field(0.075, gt=0, le=1, description="projector offset from the camera along its "
-                                                                       "+x axis (image right)")
-    axial_noise: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)], float] = Field(
-        (0.0012, 0.0019, 0.4), description="(a, b, z0): axial noise sigma(z) = a + b (z - z0)^2 metres at depth z")
-    axial_noise_angle: float = Field(0.0001, ge=0, description="c of the angle term c / sqrt(z) * theta^2 / "
-                                                               "(pi/2 - theta)^2 added to sigma(z); 0 = off")
-    lateral_noise_px: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]] = Field(
-        (0.8, 0.035), description="(a, b): lateral noise sigma = a + b * theta / (pi/2 - theta) pixels, which "
-                                  "moves depth edges")
-    disparity_step_px: float = Field(0.125, ge=0, le=1, description="disparity quantisation step; 0 = off")
-    # stereo: defaults after Intel RealSense D415-class active stereo (55 mm baseline)
-    stereo_baseline_m: float = Field(0.055, gt=0, le=1, description="right camera offset along the camera's +x axis")
-    stereo_pattern: bool = Field(True, description="project a random-dot pattern from the camera (active stereo)")
-    stereo_samples: int = Field(4, ge=1, le=4096, description="Cycles samples of each infrared view (on Blender 4.5, "
-                                                               "more than render.samples changes the noise of "
-                                                               "later colour renders)")
-    stereo_block_size: int = Field(5, ge=1, le=31, description="StereoSGBM block size (odd)")
-    stereo_uniqueness: int = Field(10, ge=0, le=100, description="StereoSGBM uniqueness ratio in percent")
-    # materials of the structured-light model (the stereo model's infrared renders refract and mirror the dots)
-    transparent_behind_share: float = Field(
-        0.5, ge=0, le=1, description="share of a transparent object's pixels that return the depth of what lies "
-                                     "behind it; the others return nothing")
-    metal_hole_share: float = Field(0.3, ge=0, le=1, description="share of a metal object's pixels that return nothing")
-    metal_outlier_share: float = Field(0.05, ge=0, le=1, description="share of a metal object's pixels that return an "
-                                                                     "outlier (a depth off by up to outlier_m)")
-    outlier_m: float = Field(0.05, gt=0, le=1, description="largest depth error of an outlier")
-    blob_px: int = Field(6, ge=1, le=256, description="material holes and outliers come in blobs about this wide")
 
-    @field_validator("stereo_block_size")
-    @classmethod
-    def _odd_block(cls, value):
-        if value % 2 == 0:
-            raise ValueError("stereo_block_size must be odd")
-        return value
+class _DepthModelChoice(Section):
+    model: Literal[tuple(DEPTH_SENSORS)] = Field("none", description=_depth_models())
 
-    @model_validator(mode="after")
-    def _shares(self):
-        if self.metal_hole_share + self.metal_outlier_share > 1:
-            raise ValueError("metal_hole_share plus metal_outlier_share must not exceed 1")
-        if self.range_m[0] <= 0:
-            raise ValueError("range_m must start above 0")
-        return self
+
+class DepthSensorConfig(MaterialResponse, *reversed([s.params for s in DEPTH_SENSORS.values() if s.params]),
+                        DepthRange, _DepthModelChoice):
+    """A depth camera's measurement beside the ground-truth depth (docs/labels.md, "Sensor depth"): the
+    model, its range, every model's own section in table order (``generator.sensors.DEPTH_SENSORS``; the
+    bases of a pydantic model give their fields last base first), the material response last."""
 
 
 class SensorConfig(Section):
@@ -513,19 +478,17 @@ class Config(Section):
         if self.camera.view_transform != "standard" and not self.sensor.rgb.ideal:
             raise ValueError("sensor.rgb noise, vignetting and white_balance_error model a linear camera: they need "
                              "camera.view_transform standard")
-        if not any(self.sensor.rgb.distortion) and self.sensor.depth.model != "stereo":
+        depth_sensor = DEPTH_SENSORS[self.sensor.depth.model]
+        if not any(self.sensor.rgb.distortion) and depth_sensor.check_camera is None:
             return self
         from generator.geometry.camera import intrinsics_from_config
         from generator.geometry.lens import lens_for
 
         camera = intrinsics_from_config(self.camera)
         lens = lens_for(camera, self.sensor.rgb.distortion)  # refuses a lens that folds back; None for a pinhole
-        if self.sensor.depth.model == "stereo":  # refused now, not after the output folder is made
-            from generator.sensors.stereo import checked_disparity_range
-
-            # the infrared pair is rendered on the colour camera's pinhole canvas
-            checked_disparity_range(camera.fx, self.sensor.depth.stereo_baseline_m, self.sensor.depth.range_m,
-                                    lens.ideal.width if lens else camera.width)
+        if depth_sensor.check_camera is not None:  # refused now, not after the output folder is made
+            # depth sensors measure on the colour camera's pinhole canvas
+            depth_sensor.check_camera(self.sensor.depth, camera.fx, lens.ideal.width if lens else camera.width)
         return self
 
     def to_dict(self) -> dict[str, Any]:

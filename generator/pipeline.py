@@ -21,7 +21,6 @@ import yaml
 
 import generator
 from generator.config import Config
-from generator.grasps import labelling as grasp_labels
 from generator.labels.annotate import SceneObject, ViewLabels, label_view
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.layout import DIFFICULTY_EMPTY
@@ -29,10 +28,12 @@ from generator.labels.masks import view_masks
 from generator.geometry.lens import Lens, lens_for
 from generator.library import Library
 from generator.recipe import SceneRecipe, sample_scene_recipe
-from generator.backend import PhysicsResult, RenderedView, SceneSkippedWarning, UnsettledScene
+from generator.backend import Backend, PhysicsResult, RenderedView, SceneSkippedWarning, UnsettledScene
 from generator.io.jsonfile import rounded
-from generator.sensors import depth as depth_sensor, stereo
+from generator.sensors import DEPTH_SENSORS, stereo
+from generator.sensors.measurement import INFRARED_FILES, SensorView
 from generator.io import atomic, images, dataset_files
+from generator import annotations as annotation_labels
 from generator.annotations import coco, order
 
 SENSOR_STREAM = 11  # the depth sensor draws from rng([seed, scene, view, 11]): nothing else moves
@@ -82,7 +83,7 @@ def _order_record(recipe: SceneRecipe, view_id: int, labels: ViewLabels) -> dict
 
 
 def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityLayout, image_records: list,
-                  annotation_records: list, grasps: dict | None = None) -> dict:
+                  annotation_records: list, label_summaries: dict) -> dict:
     return {
         "scene_id": recipe.scene_id,
         "recipe": recipe.to_dict(),
@@ -94,7 +95,7 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
         "removed": [asdict(r) for r in physics.removed],
         "physics": {"waves": physics.waves},
         "gravity_layout": _gravity_record(gravity),
-        **({"grasps": grasps} if grasps is not None else {}),  # only with grasps.enabled: other records stay as they were
+        **label_summaries,  # those of the enabled annotation labels (grasps): other records stay as they were
         "images": image_records,
         "annotations": annotation_records,
     }
@@ -119,27 +120,24 @@ def _surface_ids(recipe: SceneRecipe, families: tuple[str, ...]) -> list[int]:
 
 
 def _sensor_depth(rendered: RenderedView, recipe: SceneRecipe, meshes: dict, bin_mesh, config: Config):
-    """What the configured depth sensor measures of a view (None for sensor.depth.model none), on
+    """What the configured depth sensor measures of a view (None for one that measures nothing), on
     the pinhole the view was rendered with."""
     cfg = config.sensor.depth
-    if cfg.model == "none":
+    measure = DEPTH_SENSORS[cfg.model].measure
+    if measure is None:
         return None
     view = recipe.views[rendered.view_id]
     pinhole = rendered.pinhole
     depth, instance_map, K = ((pinhole.depth, pinhole.instance_map, pinhole.K) if pinhole else
                               (rendered.depth, rendered.instance_map, view.intrinsics.K))
-    if cfg.model == "structured_light":
-        rng = np.random.default_rng([recipe.seed, recipe.scene_id, view.view_id, SENSOR_STREAM])
-        clear, metal = _surface_ids(recipe, TRANSPARENT_FAMILIES), _surface_ids(recipe, METAL_FAMILIES)
-        return depth_sensor.structured_light_depth(depth, instance_map, K, view.T_cam_from_world, meshes, bin_mesh,
-                                                   clear, metal, cfg, rng)
-    # The infrared renders already refract the dots through glass and mirror them off metal, so the
-    # matcher fails there by itself: the configured material shares would count it twice.
-    return stereo.stereo_depth(*rendered.infrared, K, cfg.stereo_baseline_m, cfg)
+    rng = np.random.default_rng([recipe.seed, recipe.scene_id, view.view_id, SENSOR_STREAM])
+    return measure(SensorView(depth, instance_map, K, view.T_cam_from_world, meshes, bin_mesh,
+                              _surface_ids(recipe, TRANSPARENT_FAMILIES), _surface_ids(recipe, METAL_FAMILIES),
+                              rendered.infrared, rng), cfg)
 
 
 def _infrared_camera(rendered: RenderedView, view) -> tuple | None:
-    """(K, width, height) of the stereo sensor's infrared pair: the pinhole the view was rendered with."""
+    """(K, width, height) of the depth sensor's infrared pair: the pinhole the view was rendered with."""
     if rendered.infrared is None:
         return None
     height, width = rendered.infrared[0].shape
@@ -147,7 +145,7 @@ def _infrared_camera(rendered: RenderedView, view) -> tuple | None:
 
 
 def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered: RenderedView, config: Config,
-                times: StageTimes, lens: Lens | None, grasps=None) -> tuple[dict, list]:
+                times: StageTimes, lens: Lens | None, label_states: dict) -> tuple[dict, list]:
     view = recipe.views[rendered.view_id]
     start = time.perf_counter()
     meshes, bin_mesh, objects = geometry
@@ -156,16 +154,13 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
                        depth=rendered.depth, lens=lens)
     labels = label_view(rendered.instance_map, rendered.depth, masks, objects, view.intrinsics.K,
                         view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels, dist)
-    files = dataset_files.view_files(recipe.scene_id, view.view_id)
+    files = dataset_files.view_files(recipe.scene_id, view.view_id, DEPTH_SENSORS[config.sensor.depth.model].view_files)
     image = coco.image_record(recipe, view, files, labels, rendered.exposure_ev, config.camera.view_transform,
                               config.sensor, _infrared_camera(rendered, view))
-    grasp_record = grasp_summaries = None
-    if grasps is not None:
-        annotated = {o.visible.instance_id: coco.annotation_id(image["id"], o.visible.instance_id) for o in labels.objects}
-        grasp_record, grasp_summaries = grasp_labels.label_view(
-            grasps, recipe.scene_id, view.view_id, image["id"], annotated, view.intrinsics.K, view.T_cam_from_world,
-            rendered.instance_map, rendered.depth, config.grasps, config.labels.keypoint_depth_tol_m, dist)
-    annotations = coco.annotation_records(recipe, view, labels, grasp_summaries)
+    annotated = {o.visible.instance_id: coco.annotation_id(image["id"], o.visible.instance_id) for o in labels.objects}
+    fields, label_files = annotation_labels.label_view(label_states, annotation_labels.ViewInputs(
+        recipe, view, image["id"], annotated, labels, rendered, config, dist))
+    annotations = coco.annotation_records(recipe, view, labels, fields)
     labels_s = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -180,13 +175,13 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     images.write_depth_exr(scene_dir / Path(files["depth"]).name, rendered.depth)
     images.write_instance_png(scene_dir / Path(files["instance"]).name, rendered.instance_map)
     atomic.write_json(scene_dir / Path(files["order"]).name, _order_record(recipe, view.view_id, labels))
-    if grasp_record is not None:
-        atomic.write_json(scene_dir / grasp_labels.view_file(view.view_id), grasp_record)
+    for name, record in label_files.items():
+        atomic.write_json(scene_dir / name, record)
     if measured is not None:
         images.write_depth_exr(scene_dir / Path(files["sensor_depth"]).name, measured)
     if rendered.infrared is not None:
-        for name, grey in zip(("infrared_left", "infrared_right"), stereo.to_ir8(*rendered.infrared)):
-            images.write_grey_png(scene_dir / Path(files[name]).name, grey)
+        for key, grey in zip(INFRARED_FILES, stereo.to_ir8(*rendered.infrared)):
+            images.write_grey_png(scene_dir / Path(files[key]).name, grey)
     writing_s = time.perf_counter() - start
 
     times.render += rendered.render_seconds
@@ -199,7 +194,7 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
     return image, annotations
 
 
-def _generate_scene(scene_id: int, config: Config, library: Library, backend, scenes_root: Path, scratch: str,
+def _generate_scene(scene_id: int, config: Config, library: Library, backend: Backend, scenes_root: Path, scratch: str,
                     times: StageTimes, on_view) -> None:
     """Build, drop, render and label one scene; it appears under its final name only when complete."""
     recipe = sample_scene_recipe(config, library, scene_id)
@@ -235,7 +230,7 @@ def _write_skipped_scene(recipe: SceneRecipe, exc: UnsettledScene, scenes_root: 
 
 
 def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: float, config: Config, library: Library,
-                 backend, scenes_root: Path, scratch: str, times: StageTimes, on_view) -> None:
+                 backend: Backend, scenes_root: Path, scratch: str, times: StageTimes, on_view) -> None:
     """Render and label the recipe's views of a dropped scene; the scene directory appears under
     its final name only when complete."""
     scene_id = recipe.scene_id
@@ -252,10 +247,11 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     lens = lens_for(recipe.views[0].intrinsics, config.sensor.rgb.distortion)
     start = time.perf_counter()
     gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels, recipe.bin.centre_xy())
-    grasps = grasp_labels.label_scene(recipe, physics, library, geometry[1], config.grasps) if config.grasps.enabled else None
+    label_states = annotation_labels.label_scene(
+        annotation_labels.SceneInputs(recipe, physics, library, meshes, geometry[1], config))
     times.labels += time.perf_counter() - start
     for rendered in backend.render_views(scene, recipe, config, scratch):
-        image, annotations = _write_view(partial, recipe, geometry, rendered, config, times, lens, grasps)
+        image, annotations = _write_view(partial, recipe, geometry, rendered, config, times, lens, label_states)
         image_records.append(image)
         annotation_records += annotations
         if on_view:
@@ -268,11 +264,11 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
         "render_s_per_view": [round(t, 4) for t in times.render_per_view[first_view:]],
         "labels_s_per_view": [round(t, 4) for t in times.labels_per_view[first_view:]],
     })
-    if grasps is not None:
-        atomic.write_json(partial / grasp_labels.SCENE_FILE, grasp_labels.scene_file_record(scene_id, grasps))
+    for name, record in annotation_labels.scene_files(label_states, scene_id).items():
+        atomic.write_json(partial / name, record)
     atomic.write_json(partial / dataset_files.SCENE_RECORD,
                       _scene_record(recipe, physics, gravity, image_records, annotation_records,
-                                    grasp_labels.scene_summary(scene_id, grasps) if grasps is not None else None))
+                                    annotation_labels.scene_summaries(label_states, scene_id)))
     atomic.fsync_dir(partial)
     partial.rename(final_dir)
     atomic.fsync_dir(scenes_root)
@@ -280,20 +276,23 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     times.scenes += 1
 
 
-def generate(config: Config, library: Library, out_dir: Path, *, backend, overwrite: bool = False,
+def generate(config: Config, library: Library, out_dir: Path, *, backend: Backend, overwrite: bool = False,
              shard: dataset_files.Shard = dataset_files.Shard(0, 1), workers: int = 1,
              on_view: Callable[[int, int], None] | None = None) -> GenerationSummary:
     """Generate the scenes of ``shard`` of the dataset described by ``config`` (resolved to
     ``library``) into ``out_dir``.
 
     ``backend`` builds, drops and renders the scenes: ``generator.blender.backend``, or any
-    object with its functions (``build_and_drop``, ``render_views``, ``blender_version``). With
-    ``workers`` > 1 the scenes are shared among that many Blender processes instead, each with
-    the Blender backend. Running it again on an interrupted output directory (same config and
+    ``Backend``. With ``workers`` > 1 the scenes are shared among that many Blender processes
+    instead, each with the Blender backend (any other backend is refused). Running it again on an interrupted output directory (same config and
     shard) keeps the finished scenes, redoes the partial one and finishes the run; the result
     equals an uninterrupted run. ``on_view(scene_id, view_id)`` is called for every view on disk.
     """
     out_dir = Path(out_dir)
+    if workers > 1:  # before the output folder is touched
+        from generator import workers as worker_pool
+
+        worker_pool.check_backend(backend)
     times = StageTimes()
     start = time.perf_counter()
     run = dataset_files.run_record(config.to_dict(), shard, generator.__version__)
@@ -309,8 +308,6 @@ def generate(config: Config, library: Library, out_dir: Path, *, backend, overwr
                 on_view(scene_id, view_id)
     times.startup = time.perf_counter() - start
     if workers > 1:
-        from generator import workers as worker_pool
-
         blender_version = worker_pool.run_workers(out_dir, todo, workers, on_view)
     else:
         generate_scenes(config, library, backend, out_dir, todo, times, on_view)
@@ -324,7 +321,7 @@ def generate(config: Config, library: Library, out_dir: Path, *, backend, overwr
 
 
 def generate_open_scene(config: Config, library: Library, recipe: SceneRecipe, scene, physics: PhysicsResult,
-                        out_dir: Path, *, backend, overwrite: bool = False) -> GenerationSummary:
+                        out_dir: Path, *, backend: Backend, overwrite: bool = False) -> GenerationSummary:
     """Render and label an already built and dropped scene of ``backend`` (the add-on's open
     scene) as a one-scene dataset: the same writers and layout as ``generate``."""
     out_dir = Path(out_dir)
@@ -339,7 +336,7 @@ def generate_open_scene(config: Config, library: Library, recipe: SceneRecipe, s
                     backend.blender_version(), times, shard)
 
 
-def generate_scenes(config: Config, library: Library, backend, out_dir: Path, scene_ids: list[int],
+def generate_scenes(config: Config, library: Library, backend: Backend, out_dir: Path, scene_ids: list[int],
                     times: StageTimes, on_view: Callable[[int, int], None] | None = None) -> None:
     """Generate the given scenes into a prepared output directory (one backend, in this process)."""
     with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:

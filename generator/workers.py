@@ -15,9 +15,17 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-from generator.errors import OutputError
+from generator.errors import ConfigError, OutputError
 
 PROGRESS_PREFIX = "binsynth-view "
+BLENDER_BACKEND = "generator.blender.backend"  # what every worker process renders with (the worker command)
+
+
+def check_backend(backend) -> None:
+    """Refuse, in one line, a backend other than Blender's: the worker processes could not run it."""
+    if getattr(backend, "__name__", None) != BLENDER_BACKEND:
+        raise ConfigError(f"workers > 1 runs the scenes in Blender worker processes, which cannot use the "
+                          f"backend {backend!r}: run it with workers=1 (--workers 1)")
 
 
 def worker_command(out_dir: Path, scene_ids: list[int], threads: int) -> list[str]:

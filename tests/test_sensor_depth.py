@@ -1,11 +1,9 @@
-"""Structured-light depth sensor (generator/sensors/depth.py) on scenes built for it: ground truth
+"""Structured-light depth sensor (generator/sensors/structured_light.py) on scenes built for it: ground truth
 rasterised with generator/labels/raster.py, each property checked against an independent computation
 (the noise model's formula with the plane's analytic normal, the projector's shadow band by similar
 triangles, the disparity grid, the configured shares)."""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import pytest
@@ -15,7 +13,7 @@ from generator.errors import ConfigError
 from generator.geometry.camera import backproject, look_at
 from generator.config import DepthSensorConfig
 from generator.geometry.raster import mesh_depth_in_camera
-from generator.sensors.depth import depth_behind, material_effects, structured_light_depth
+from generator.sensors.structured_light import depth_behind, material_effects, structured_light_depth
 
 WIDTH, HEIGHT = 160, 120
 
@@ -241,8 +239,10 @@ def test_bad_input_is_one_config_error():
         material_effects(depth, depth, ids, [1, 2], [2], cfg, _rng())
 
 
-def test_a_640x480_view_of_20_objects_and_its_time():
-    """Prints the time per view (run with -s); asserts what the returns must be."""
+def test_a_640x480_view_of_20_objects_has_its_shadows_left_of_the_casters():
+    """Returns near the truth off clear and metal objects, and holes on the floor only where an object
+    that casts a shadow (not a clear one) stands to the right within the disparity gap between its top
+    and the floor, fx b (1/z_top - 1/z_floor): the projector lights the scene from the camera's right."""
     meshes = {}
     grid = [(x, y) for x in np.linspace(-0.4, 0.4, 5) for y in np.linspace(-0.27, 0.27, 4)]
     for k, (x, y) in enumerate(grid):
@@ -252,15 +252,12 @@ def test_a_640x480_view_of_20_objects_and_its_time():
         else:
             mesh = _box((0.08, 0.06, 0.05 + 0.01 * k), (x, y, (0.05 + 0.01 * k) / 2))
         meshes[k + 1] = mesh
-    K, T = _K(600.0, 640, 480), _down(1.0)
+    fx, camera_height = 600.0, 1.0
+    K, T = _K(fx, 640, 480), _down(camera_height)
     depth, ids = _render(meshes, _floor(), K, T, 640, 480)
     clear, metal = [3, 8], [5, 12, 17]
     cfg = DepthSensorConfig(model="structured_light")
-    start = time.perf_counter()
     sensor = structured_light_depth(depth, ids, K, T, meshes, _floor(), clear, metal, cfg, _rng())
-    seconds = time.perf_counter() - start
-    print(f"structured_light_depth, 640x480, 20 objects ({sum(len(m.faces) for m in meshes.values())} "
-          f"triangles): {seconds:.3f} s")
     assert sensor.dtype == np.float32 and sensor.shape == (480, 640)
     plain = (sensor > 0) & ~np.isin(ids, clear + metal)
     # noise (under 2 mm sigma near 1 m) and half a disparity step (1.2 mm at 1 m) away from the truth,
@@ -269,3 +266,15 @@ def test_a_640x480_view_of_20_objects_and_its_time():
     assert close.mean() > 0.97
     shadowed = (ids == 0) & (sensor == 0)
     assert 0.005 < shadowed.sum() / (ids == 0).sum() < 0.2
+    # Shadows alone (lateral noise, which also spreads the clear objects' holes, off): a floor pixel is a
+    # hole only with a caster to its right within the gap, and the floor just right of a caster is lit.
+    geometric = structured_light_depth(depth, ids, K, T, meshes, _floor(), clear, metal,
+                                       cfg.model_copy(update={"lateral_noise_px": (0.0, 0.0)}), _rng())
+    holes = (ids == 0) & (geometric == 0)
+    casters = (ids > 0) & ~np.isin(ids, clear)
+    gap = int(np.ceil(fx * cfg.projector_baseline_m * (1 / depth[casters].min() - 1 / camera_height)))
+    before = np.cumsum(casters, axis=1)
+    caster_to_the_right = np.pad(before, ((0, 0), (0, gap)), mode="edge")[:, gap:] > before
+    assert holes.sum() > 1000 and caster_to_the_right[holes].all()
+    right_of_a_caster = (ids == 0) & np.roll(casters, 1, axis=1) & ~caster_to_the_right
+    assert right_of_a_caster.sum() > 100 and (geometric[right_of_a_caster] > 0).all()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 from pathlib import Path
 
 from generator.library import object_geometry
@@ -12,6 +11,8 @@ from generator.geometry.superquadrics import canonical, fit_quality
 from generator.library import Library
 from generator.recipe import SceneRecipe, View
 from generator.io.jsonfile import rounded
+from generator.sensors import DEPTH_SENSORS
+from generator.sensors.measurement import INFRARED_FILES
 
 MAX_VIEWS_PER_SCENE = 1000
 MAX_INSTANCES_PER_VIEW = MAX_OBJECTS + 1  # instance ids run from 1 to MAX_OBJECTS
@@ -29,8 +30,10 @@ def annotation_id(image: int, instance_id: int) -> int:
 def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels: ViewLabels,
                  exposure_ev: float, view_transform: str, sensor: SensorConfig,
                  infrared_camera: tuple | None = None) -> dict:
-    """``infrared_camera``: (K, width, height) of a stereo sensor's rectified infrared pair."""
+    """``files``: the view's (``dataset_files.view_files``); ``infrared_camera``: (K, width, height) of
+    the rectified infrared pair of a depth sensor that needs one."""
     intr = view.intrinsics
+    depth_sensor = DEPTH_SENSORS[sensor.depth.model]
     img = image_id(recipe.scene_id, view.view_id)
     ann_ids = [annotation_id(img, o.visible.instance_id) for o in labels.objects]
     return {
@@ -38,9 +41,9 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
         "file_name": files["rgb"],
         "depth_file": files["depth"],
         "instance_file": files["instance"],
-        **({"sensor_depth_file": files["sensor_depth"]} if sensor.depth.model != "none" else {}),
-        **({"infrared_files": [files["infrared_left"], files["infrared_right"]]} if sensor.depth.model == "stereo" else {}),
-        **({"sensor": _sensor_record(sensor, infrared_camera)} if sensor.depth.model != "none" else {}),
+        **({"sensor_depth_file": files["sensor_depth"]} if depth_sensor.measure else {}),
+        **({"infrared_files": [files[name] for name in INFRARED_FILES]} if depth_sensor.needs_infrared else {}),
+        **({"sensor": _sensor_record(sensor, infrared_camera)} if depth_sensor.measure else {}),
         "width": intr.width,
         "height": intr.height,
         "scene_id": recipe.scene_id,
@@ -69,7 +72,7 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
 
 
 def _sensor_record(sensor: SensorConfig, infrared_camera: tuple | None) -> dict:
-    """The depth sensor of an image: its model, and for stereo the rectified infrared pair's camera."""
+    """The depth sensor of an image: its model, and the camera of its rectified infrared pair if it has one."""
     record = {"depth_model": sensor.depth.model}
     if infrared_camera is not None:
         K, width, height = infrared_camera
@@ -78,8 +81,9 @@ def _sensor_record(sensor: SensorConfig, infrared_camera: tuple | None) -> dict:
     return record
 
 
-def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels, grasps: dict | None = None) -> list[dict]:
-    """``grasps``: instance_id -> the annotation's grasp summary (grasps.enabled), else no key."""
+def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels, fields: dict[int, dict]) -> list[dict]:
+    """The COCO core of each annotated object, then ``fields`` (instance_id -> what the labels of
+    ``generator.annotations.ANNOTATION_LABELS`` give it)."""
     category = {inst.instance_id: inst.category_id for inst in recipe.objects}
     img = image_id(recipe.scene_id, view.view_id)
     return [
@@ -92,19 +96,7 @@ def annotation_records(recipe: SceneRecipe, view: View, labels: ViewLabels, gras
             "segmentation": o.visible.rle,
             "area": o.visible.area,
             "iscrowd": 0,
-            "amodal_segmentation": o.amodal_rle,
-            "amodal_bbox": list(o.amodal_bbox),
-            "truncated": o.truncated,
-            "occlusion": o.occlusion,
-            "visib_fract": o.visib_fract,
-            "layer": o.layer,
-            "complete": o.complete,
-            "num_fragments": o.num_fragments,
-            "keypoints": o.keypoints,
-            "num_keypoints": o.num_keypoints,
-            "pose": o.pose,
-            "superquadrics": o.superquadrics,
-            **({"grasps": grasps[o.visible.instance_id]} if grasps is not None else {}),
+            **fields[o.visible.instance_id],
         }
         for o in labels.objects
     ]

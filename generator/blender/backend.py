@@ -19,6 +19,7 @@ from generator.geometry.lens import lens_for
 from generator.library import Library
 from generator.recipe import SceneRecipe, redrop_spawn
 from generator.backend import PhysicsResult, RemovedObject, RenderedView, SceneError, UnsettledScene
+from generator.sensors import DEPTH_SENSORS
 
 FLOOR_TOLERANCE_M = 0.01  # a centre of mass this far below the floor top has fallen through
 ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an authored scene
@@ -245,7 +246,7 @@ def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, rec
 
 def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -> Iterator[RenderedView]:
     """Render the recipe's views one by one (persistent data keeps the scene between them); with a
-    stereo depth sensor each view's infrared pair follows its colour render."""
+    depth sensor that needs them each view's infrared pair follows its colour render."""
     with compat.silenced_output():
         render.configure_cycles(scene, config.render, seed=recipe.scene_id)
     # With lens distortion the camera renders the wider pinhole the distorted image is remapped from.
@@ -259,7 +260,7 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
         noise = np.random.default_rng([recipe.seed, recipe.scene_id, RGB_NOISE_STREAM, view.view_id])
         result = render.render_view(scene, camera, view, scratch_dir, config.camera, recipe.bin, lens,
                                     config.sensor.rgb, noise)
-        if config.sensor.depth.model == "stereo":
+        if DEPTH_SENSORS[config.sensor.depth.model].needs_infrared:
             start = time.perf_counter()
             # the dataset seed: one projector pattern for the whole dataset, as a real sensor has one
             result.infrared = stereo.render_ir_pair(scene, camera, view, config.sensor.depth, scratch_dir,

@@ -8,7 +8,8 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from types import MappingProxyType
+from typing import Iterator, Mapping
 
 from generator.errors import DatasetError, OutputError
 from generator.io import atomic
@@ -108,18 +109,19 @@ def scene_dir_name(scene_id: int) -> str:
     return f"{scene_id:06d}"
 
 
-def view_files(scene_id: int, view_id: int) -> dict[str, str]:
-    """Paths relative to the dataset root."""
+# Every view's files: record key -> file name (the view id goes before the suffix).
+VIEW_FILES = {"rgb": "rgb.png", "depth": "depth.exr", "instance": "instance.png", "order": "order.json"}
+
+
+def view_files(scene_id: int, view_id: int, extra: Mapping[str, str] = MappingProxyType({})) -> dict[str, str]:
+    """Paths relative to the dataset root of a view's files: ``VIEW_FILES`` and ``extra`` (those of
+    its depth sensor, ``generator.sensors.DEPTH_SENSORS``), each name with the view id before its suffix."""
     base = f"{SCENES}/{scene_dir_name(scene_id)}"
-    return {
-        "rgb": f"{base}/rgb_{view_id:03d}.png",
-        "depth": f"{base}/depth_{view_id:03d}.exr",
-        "instance": f"{base}/instance_{view_id:03d}.png",
-        "order": f"{base}/order_{view_id:03d}.json",
-        "sensor_depth": f"{base}/depth_sensor_{view_id:03d}.exr",  # sensor.depth.model other than none
-        "infrared_left": f"{base}/infrared_left_{view_id:03d}.png",  # sensor.depth.model stereo
-        "infrared_right": f"{base}/infrared_right_{view_id:03d}.png",
-    }
+    files = {}
+    for key, name in {**VIEW_FILES, **extra}.items():
+        stem, suffix = name.rsplit(".", 1)
+        files[key] = f"{base}/{stem}_{view_id:03d}.{suffix}"
+    return files
 
 
 def prepare_output_dir(out: Path, overwrite: bool, run: dict) -> None:

@@ -46,6 +46,24 @@ class ObjectLabels:
     superquadrics: list[dict]  # canonical parts in the camera frame
 
 
+def annotation_fields(labels: ObjectLabels) -> dict:
+    """The object's labels as its COCO annotation holds them, after the COCO core (docs/labels.md)."""
+    return {
+        "amodal_segmentation": labels.amodal_rle,
+        "amodal_bbox": list(labels.amodal_bbox),
+        "truncated": labels.truncated,
+        "occlusion": labels.occlusion,
+        "visib_fract": labels.visib_fract,
+        "layer": labels.layer,
+        "complete": labels.complete,
+        "num_fragments": labels.num_fragments,
+        "keypoints": labels.keypoints,
+        "num_keypoints": labels.num_keypoints,
+        "pose": labels.pose,
+        "superquadrics": labels.superquadrics,
+    }
+
+
 @dataclass(frozen=True)
 class ViewGraph:
     """The occlusion graph over every object with a visible pixel, annotated or not."""

@@ -12,8 +12,11 @@ import math
 
 import cv2
 import numpy as np
+from pydantic import Field, field_validator
 
 from generator.errors import ConfigError
+from generator.schema import Section
+from generator.sensors.measurement import SensorView
 
 IR_WHITE = 230  # the left view's 99th percentile maps here (an auto-exposed IR camera, a little headroom)
 EXPOSURE_PERCENTILE = 99.0
@@ -21,6 +24,37 @@ SPECKLE_WINDOW_PX_AT_VGA = 100  # blobs smaller than this (scaled with the image
 SPECKLE_RANGE_PX = 2  # ... where their disparity varies by at most this
 LR_MAX_DIFF_PX = 1  # left-right consistency check
 PRE_FILTER_CAP = 63
+
+
+class StereoConfig(Section):
+    """Defaults after Intel RealSense D415-class active stereo (55 mm baseline)."""
+
+    stereo_baseline_m: float = Field(0.055, gt=0, le=1, description="right camera offset along the camera's +x axis")
+    stereo_pattern: bool = Field(True, description="project a random-dot pattern from the camera (active stereo)")
+    stereo_samples: int = Field(4, ge=1, le=4096, description="Cycles samples of each infrared view (on Blender 4.5, "
+                                                               "more than render.samples changes the noise of "
+                                                               "later colour renders)")
+    stereo_block_size: int = Field(5, ge=1, le=31, description="StereoSGBM block size (odd)")
+    stereo_uniqueness: int = Field(10, ge=0, le=100, description="StereoSGBM uniqueness ratio in percent")
+
+    @field_validator("stereo_block_size")
+    @classmethod
+    def _odd_block(cls, value):
+        if value % 2 == 0:
+            raise ValueError("stereo_block_size must be odd")
+        return value
+
+
+def measure(view: SensorView, cfg) -> np.ndarray:
+    """The table's measure function (``generator.sensors.DEPTH_SENSORS``). The infrared renders already
+    refract the dots through glass and mirror them off metal, so the matcher fails there by itself: the
+    material response of the structured-light model would count it twice."""
+    return stereo_depth(*view.infrared, view.K, cfg.stereo_baseline_m, cfg)
+
+
+def check_camera(cfg, fx: float, width: int) -> None:
+    """The table's camera check: the disparity search must leave columns of the pinhole canvas to match."""
+    checked_disparity_range(fx, cfg.stereo_baseline_m, cfg.range_m, width)
 
 
 def disparity_range(fx: float, baseline_m: float, range_m: tuple[float, float]) -> tuple[int, int]:

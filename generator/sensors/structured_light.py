@@ -11,19 +11,23 @@ normal and the camera ray:
     axial    sigma_z(z, theta) = a + b * (z - z0)^2 + c / sqrt(z) * theta^2 / (pi/2 - theta)^2 metres
 
 The measured disparity fx * baseline / z is quantised (Kinect v1: 1/8 pixel). Transparent and
-metal objects change what comes back (``material_effects``, shared with the stereo model).
+metal objects change what comes back (``material_effects``, configured by ``MaterialResponse``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field, model_validator
 from scipy.special import ndtr
 
 from generator.errors import ConfigError
 from generator.geometry.camera import backproject, project_camera
 from generator.geometry.raster import rasterize_depth, to_camera
+from generator.schema import Section
+from generator.sensors.measurement import SensorView
 
 # Both angle terms diverge at grazing incidence (theta -> pi/2), where the model was not measured
 # (Nguyen et al. fit it up to about 70 degrees); the angle is clipped here.
@@ -37,6 +41,49 @@ EDGE_SLOPE = 6.0
 SHADOW_TOLERANCE_PX = 2.0
 
 
+class StructuredLightConfig(Section):
+    """Defaults after PrimeSense-class sensors (Kinect v1, Xtion): 75 mm baseline, 1/8-pixel disparity
+    steps; noise model of Nguyen, Izadi and Lovell (3DIMPVT 2012)."""
+
+    projector_baseline_m: float = Field(0.075, gt=0, le=1, description="projector offset from the camera along its "
+                                                                       "+x axis (image right)")
+    axial_noise: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)], float] = Field(
+        (0.0012, 0.0019, 0.4), description="(a, b, z0): axial noise sigma(z) = a + b (z - z0)^2 metres at depth z")
+    axial_noise_angle: float = Field(0.0001, ge=0, description="c of the angle term c / sqrt(z) * theta^2 / "
+                                                               "(pi/2 - theta)^2 added to sigma(z); 0 = off")
+    lateral_noise_px: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]] = Field(
+        (0.8, 0.035), description="(a, b): lateral noise sigma = a + b * theta / (pi/2 - theta) pixels, which "
+                                  "moves depth edges")
+    disparity_step_px: float = Field(0.125, ge=0, le=1, description="disparity quantisation step; 0 = off")
+
+
+class MaterialResponse(Section):
+    """What clear and metal objects return (``material_effects``). A section of its own, after every
+    model's fields, as saved configs have always held them; the stereo model's infrared renders refract
+    and mirror the dots themselves, so only this model reads it."""
+
+    transparent_behind_share: float = Field(
+        0.5, ge=0, le=1, description="share of a transparent object's pixels that return the depth of what lies "
+                                     "behind it; the others return nothing")
+    metal_hole_share: float = Field(0.3, ge=0, le=1, description="share of a metal object's pixels that return nothing")
+    metal_outlier_share: float = Field(0.05, ge=0, le=1, description="share of a metal object's pixels that return an "
+                                                                     "outlier (a depth off by up to outlier_m)")
+    outlier_m: float = Field(0.05, gt=0, le=1, description="largest depth error of an outlier")
+    blob_px: int = Field(6, ge=1, le=256, description="material holes and outliers come in blobs about this wide")
+
+    @model_validator(mode="after")
+    def _shares(self):
+        if self.metal_hole_share + self.metal_outlier_share > 1:
+            raise ValueError("metal_hole_share plus metal_outlier_share must not exceed 1")
+        return self
+
+
+def measure(view: SensorView, cfg) -> np.ndarray:
+    """The table's measure function (``generator.sensors.DEPTH_SENSORS``)."""
+    return structured_light_depth(view.depth, view.instance_map, view.K, view.T_cam_from_world, view.meshes,
+                                  view.bin_mesh, view.transparent_ids, view.metal_ids, cfg, view.rng)
+
+
 def structured_light_depth(depth: np.ndarray, instance_map: np.ndarray, K: np.ndarray,
                            T_cam_from_world: np.ndarray, meshes: dict[int, object], bin_mesh,
                            transparent_ids: Iterable[int], metal_ids: Iterable[int], cfg,
@@ -46,7 +93,7 @@ def structured_light_depth(depth: np.ndarray, instance_map: np.ndarray, K: np.nd
     ``depth`` is the ground-truth planar depth (0 = no hit), ``instance_map`` the instance ids (0 =
     no object), ``meshes`` the world-frame meshes keyed by instance_id, ``bin_mesh`` the bin (both
     cast projector shadows; transparent objects do not, the pattern passes through them), ``cfg`` a
-    ``DepthSensorConfig``. Steps, in this order:
+    ``DepthSensorConfig`` (its range, ``StructuredLightConfig`` and ``MaterialResponse`` fields). Steps, in this order:
 
     1. materials (``material_effects``): what surface the pattern comes back from, so that the
        depths behind clear objects and the metal outliers are measured like any return below;
@@ -82,7 +129,7 @@ def structured_light_depth(depth: np.ndarray, instance_map: np.ndarray, K: np.nd
 def material_effects(sensor_depth: np.ndarray, depth_behind: np.ndarray, instance_map: np.ndarray,
                      transparent_ids: Iterable[int], metal_ids: Iterable[int], cfg,
                      rng: np.random.Generator) -> np.ndarray:
-    """Clear and metal objects' returns (both sensor models), as float32 metres (0 = no return).
+    """Clear and metal objects' returns, as float32 metres (0 = no return).
 
     On transparent objects' pixels a share ``transparent_behind_share`` returns ``depth_behind`` (what
     lies behind the object, 0 where nothing), the others nothing. On metal objects' pixels a share
