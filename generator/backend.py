@@ -81,9 +81,10 @@ class Backend(Protocol):
     """What the pipeline asks of a renderer: ``generator.blender.backend`` (the module), or any object
     with these methods (tests run a pure-numpy one)."""
 
-    def build_and_drop(self, recipe: SceneRecipe, config: Config, library: Library) -> tuple[object, PhysicsResult, float]:
-        """Build the scene and drop its objects: (the scene render_views is given, the settled poses, build seconds).
-        Raises ``UnsettledScene`` for a pile that does not settle."""
+    def build_and_drop(self, recipe: SceneRecipe, config: Config,
+                       library: Library) -> tuple[object, PhysicsResult, float]:
+        """Build the scene and drop its objects: (the scene ``render_views`` is given, the settled
+        poses, build seconds); ``UnsettledScene`` for a pile that does not settle."""
 
     def render_views(self, scene: object, recipe: SceneRecipe, config: Config,
                      scratch_dir: str) -> Iterator[RenderedView]:
