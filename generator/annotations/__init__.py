@@ -50,6 +50,8 @@ class ViewInputs:
 
 @dataclass(frozen=True)
 class AnnotationLabel:
+    """One entry of the table: its functions (a file of their own)."""
+
     enabled: Callable[[Config], bool]
     # (its scene state, ViewInputs) -> (instance_id -> the fields it adds to that annotation,
     #                                   file name in the scene folder -> JSON record)
