@@ -261,7 +261,7 @@ def test_klt_has_its_size_closed_pieces_open_handles_and_exact_inner_walls(name)
     import trimesh
 
     from generator.geometry import bins
-    from generator.recipe import BinParams
+    from generator.recipe.bin_params import BinParams
 
     config = validate({"bin": {"klt": name}}, "klt")
     b = BinParams(**config.bin.model_dump())
@@ -317,7 +317,8 @@ def _recipe(raw: dict, scene_id: int = 0):
 
 
 def test_finishes_surfaces_and_lights_leave_poses_and_views_alone():
-    from generator.recipe import FINISHES, RANDOM_TEXTURES
+    from generator.materials import FAMILIES
+    from generator.recipe.finishes import RANDOM_TEXTURES
 
     classes = {"glass_jar": 1, "clear_bottle": 1, "fruit": 1, "can": 1, "carton": 1, "ball": 1, "036_wood_block": 1}
     base = {"objects": {"count": [10, 10], "classes": classes}}
@@ -330,7 +331,7 @@ def test_finishes_surfaces_and_lights_leave_poses_and_views_alone():
         assert all(np.array_equal(a.T_world_from_cam, b.T_world_from_cam) for a, b in zip(plain.views, other.views))
     for instance in plain.objects:
         m = instance.material
-        for key, (lo, hi) in FINISHES[m.family].items():
+        for key, (lo, hi) in FAMILIES[m.family].finish.items():
             assert lo <= getattr(m, key) <= hi
     families = {o.template: o.material.family for o in plain.objects}
     assert families.get("glass_jar", "glass") == "glass" and families.get("fruit", "fruit") == "fruit"
@@ -364,6 +365,7 @@ def test_ring_light_follows_the_camera_and_finishes_reach_the_shader(tmp_path):
     from generator.blender import backend
     from generator.blender.scene import CAMERA_LIGHT
     from generator.library import resolve
+    from generator.materials import object_material
     from generator.recipe import sample_scene_recipe
 
     raw = json.loads(json.dumps(EXPOSURE_CONFIG))
@@ -376,7 +378,7 @@ def test_ring_light_follows_the_camera_and_finishes_reach_the_shader(tmp_path):
     for instance in recipe.objects:
         if instance.instance_id not in physics.poses:
             continue
-        bsdf = bpy.data.materials[f"mat_{instance.instance_id:03d}"].node_tree.nodes["Principled BSDF"]
+        bsdf = bpy.data.materials[object_material(instance.instance_id)].node_tree.nodes["Principled BSDF"]
         m = instance.material
         assert bsdf.inputs["Transmission Weight"].default_value == pytest.approx(m.transmission, abs=1e-6)
         assert bsdf.inputs["IOR"].default_value == pytest.approx(m.ior, abs=1e-6)

@@ -13,7 +13,11 @@ from generator.geometry import meshes
 from generator.blender import compat
 from generator.geometry.camera import T_CV_FROM_BLENDER, look_at
 from generator.library import Library
-from generator.recipe import AreaLight, Distractor, Lighting, MaterialParams, ObjectInstance, SceneRecipe
+from generator.materials import BIN_MATERIAL, TABLE_MATERIAL, distractor_material, object_material
+from generator.recipe import ObjectInstance, SceneRecipe
+from generator.recipe.distractors import Distractor
+from generator.recipe.finishes import MaterialParams
+from generator.recipe.lighting import AreaLight, Lighting
 
 TABLE_HALF_SIZE_M = 1.5
 TABLE_THICKNESS_M = 0.04
@@ -218,7 +222,7 @@ def _apply_appearance(obj, mat, bsdf, found: meshes.Appearance) -> None:
 def build_bin(recipe: SceneRecipe):
     mesh = recipe.bin.mesh()
     obj = mesh_object("bin", mesh.vertices, mesh.faces)
-    mat, _ = _finished("bin_polypropylene", recipe.bin.surface)
+    mat, _ = _finished(BIN_MATERIAL, recipe.bin.surface)
     obj.data.materials.append(mat)
     return obj
 
@@ -231,7 +235,7 @@ def build_table(recipe: SceneRecipe):
     obj = mesh_object("table", verts, faces)
     # Bullet's BOX shape is centred on the object origin, so the origin must be the box centre.
     obj.location = (0.0, 0.0, -t / 2)
-    mat, _ = _finished("table", recipe.bin.table_surface)
+    mat, _ = _finished(TABLE_MATERIAL, recipe.bin.table_surface)
     obj.data.materials.append(mat)
     for k, distractor in enumerate(recipe.distractors):
         build_distractor(k, distractor)
@@ -243,7 +247,7 @@ def build_distractor(k: int, distractor: Distractor):
     mesh = distractor.mesh()
     obj = mesh_object(f"distractor_{k:02d}_{distractor.shape}", mesh.vertices, mesh.faces)
     _shade_smooth(obj)
-    mat, _ = _finished(f"distractor_{k:02d}", distractor.material)
+    mat, _ = _finished(distractor_material(k), distractor.material)
     obj.data.materials.append(mat)
     half = distractor.yaw_rad / 2
     place(obj, distractor.position, (float(np.cos(half)), 0.0, 0.0, float(np.sin(half))))
@@ -264,10 +268,10 @@ def build_object(instance: ObjectInstance, library: Library):
     m = instance.material
     found = meshes.appearance(mesh)
     if found is not None:  # the file's own surface (textures, factors, vertex colours) replaces palette and pattern
-        mat, bsdf = _finished(f"mat_{instance.instance_id:03d}", replace(m, pattern="plain"))
+        mat, bsdf = _finished(object_material(instance.instance_id), replace(m, pattern="plain"))
         _apply_appearance(obj, mat, bsdf, found)
     else:
-        mat, _ = _finished(f"mat_{instance.instance_id:03d}", m)
+        mat, _ = _finished(object_material(instance.instance_id), m)
     obj.data.materials.append(mat)
     obj.rotation_mode = "QUATERNION"
     for k, part in enumerate(library.collision_parts(instance.template, instance.dimensions)):
