@@ -1,9 +1,12 @@
-"""The package's shape: no import cycle, every module importable alone, no global state changed by
-reading a config, and the pipeline runs on any backend (here a pure-numpy one, no Blender)."""
+"""The package's shape: no import cycle between modules or between the package's layers, every module
+importable alone, Blender's modules loaded only by generator.blender and blender_addon, no global
+state changed by reading a config, and the pipeline runs on any backend (here a pure-numpy one, no
+Blender)."""
 
 from __future__ import annotations
 
 import ast
+import json
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -16,6 +19,8 @@ import pytest
 from tests.conftest import REPO, read_json
 
 PACKAGES = ("generator", "blender_addon")
+BLENDER_MODULES = ("bpy", "mathutils")  # what only the Blender side may import
+BLENDER_SIDE = ("generator.blender", "blender_addon")
 
 
 def _modules() -> dict[str, Path]:
@@ -27,8 +32,13 @@ def _modules() -> dict[str, Path]:
     return found
 
 
+def _own_package(name: str, path: Path) -> str:
+    return name if path.name == "__init__.py" else name.rpartition(".")[0]
+
+
 def _imported(path: Path, package: str | None) -> set[str]:
-    """Every module named by an import anywhere in the file (function-local ones too)."""
+    """Every module named by an import anywhere in the file (function-local ones too), with the
+    packages above it, which Python imports first."""
     names = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
@@ -39,21 +49,65 @@ def _imported(path: Path, package: str | None) -> set[str]:
                 base = ".".join([*package.split(".")[: len(package.split(".")) - node.level + 1], base]).strip(".")
             names.add(base)
             names.update(f"{base}.{alias.name}" for alias in node.names)
-    return names
+    return names | {name.rsplit(".", k)[0] for name in names for k in range(1, name.count(".") + 1)}
 
 
 def test_no_import_cycle_even_through_function_local_imports():
     modules = _modules()
     graph = nx.DiGraph()
     for name, path in modules.items():
-        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         graph.add_node(name)
         # a submodule's own packages are imported before it, by Python itself: not an edge of a cycle
         own_packages = {".".join(name.split(".")[:k]) for k in range(1, name.count(".") + 1)}
-        graph.add_edges_from((name, target) for target in _imported(path, package)
+        graph.add_edges_from((name, target) for target in _imported(path, _own_package(name, path))
                              if target in modules and target != name and target not in own_packages)
     cycles = list(nx.simple_cycles(graph))
     assert not cycles, cycles[:5]
+
+
+def _layer(module: str) -> str:
+    """The unit of the layering a module belongs to: a package of generator (generator.io, ...), a
+    top-level module (generator.config, ...), the package itself, or the add-on."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if parts[0] == "generator" else parts[0]
+
+
+def test_no_import_cycle_between_layers():
+    """Packages and top-level modules of generator as units, function-local imports counted: the
+    layers stack bottom to top, so a cycle shows a lower layer reaching up."""
+    modules = _modules()
+    graph = nx.DiGraph()
+    for name, path in modules.items():
+        for target in _imported(path, _own_package(name, path)) & modules.keys():
+            if _layer(target) != _layer(name):
+                graph.add_edge(_layer(name), _layer(target))
+                graph.edges[_layer(name), _layer(target)].setdefault("because", f"{name} imports {target}")
+    cycle = next(iter(nx.simple_cycles(graph)), None)
+    assert cycle is None, " -> ".join(cycle + cycle[:1]) + ": " + "; ".join(
+        graph.edges[a, b]["because"] for a, b in zip(cycle, cycle[1:] + cycle[:1]))
+
+
+def test_only_the_blender_side_imports_blender_modules():
+    """No import of bpy or mathutils in a pure module, even inside a function; and importing every pure
+    module, one after another in a fresh interpreter, loads neither (checked after each import)."""
+    modules = _modules()
+    pure = sorted(name for name in modules if not name.startswith(BLENDER_SIDE))
+    named = {name: sorted(target for target in _imported(modules[name], _own_package(name, modules[name]))
+                          if target.split(".")[0] in BLENDER_MODULES) for name in pure}
+    assert not {name: targets for name, targets in named.items() if targets}
+    script = (f"import importlib, json, sys\n"
+              f"for name in {[name for name in pure if not name.endswith('__main__')]!r}:\n"
+              f"    importlib.import_module(name)\n"
+              f"    loaded = [m for m in {BLENDER_MODULES!r} if m in sys.modules]\n"
+              f"    if loaded:\n"
+              f"        print(json.dumps([name, loaded]))\n"
+              f"        break\n"
+              f"print(json.dumps(len(sys.modules)))\n")
+    result = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    *loaded, module_count = [json.loads(line) for line in result.stdout.splitlines()]
+    assert not loaded, f"importing {loaded[0][0]} loaded {loaded[0][1]}"
+    assert module_count > len(pure)  # the modules were imported, with what they import
 
 
 def test_every_module_imports_on_its_own_in_a_fresh_interpreter():
