@@ -13,7 +13,8 @@ import trimesh
 from generator.errors import ConfigError
 from generator.config import validate
 from generator.library import resolve
-from generator.recipe import DISTRACTOR_SIZES, RANDOM_TEXTURES, sample_scene_recipe
+from generator.recipe import sample_scene_recipe
+from generator.recipe.finishes import RANDOM_TEXTURES
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from tests.conftest import TINY_CONFIG, generate_dataset
 
@@ -109,6 +110,18 @@ def _recipe(raw: dict, scene_id: int = 0):
     return sample_scene_recipe(config, resolve(config), scene_id)
 
 
+def _named_size(shape: str, d: dict) -> tuple[float, float, float]:
+    """Outer size (x, y, z) of an upright distractor, from the dimensions its record names."""
+    if shape == "box":
+        return d["length_m"], d["width_m"], d["height_m"]
+    if shape in ("cylinder", "plate"):
+        return 2 * d["radius_m"], 2 * d["radius_m"], d["height_m"]
+    if shape == "sphere":
+        return (2 * d["radius_m"],) * 3
+    across = 2 * (d["major_radius_m"] + d["minor_radius_m"])  # torus: the tube's outer edge, either way
+    return across, across, 2 * d["minor_radius_m"]
+
+
 def test_distractors_change_only_the_distractor_part_of_a_recipe():
     base = {"objects": {"count": [6, 6]}}
     for extra in ({}, {"random_textures": True}):
@@ -125,7 +138,9 @@ def test_distractors_change_only_the_distractor_part_of_a_recipe():
             assert d.position[2] == pytest.approx(-mesh.bounds[0, 2], abs=1e-6)  # standing on the table (z = 0)
             radius = np.linalg.norm(mesh.vertices[:, :2], axis=1).max()
             assert (np.abs(d.position[:2]) > half + radius).any()  # its footprint clears the bin's
-            assert set(d.dimensions) == set(DISTRACTOR_SIZES[d.shape])
+            # the mesh drawn is the size the record names, centred on its position
+            assert np.allclose(mesh.extents, _named_size(d.shape, d.dimensions), rtol=0.01)
+            assert np.allclose(mesh.bounds.mean(axis=0), 0.0, atol=1e-6)
             assert (d.material.pattern in RANDOM_TEXTURES) == bool(extra)
         for a in busy.distractors:
             for b in busy.distractors:
