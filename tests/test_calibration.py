@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 import yaml
 
 from generator.geometry.calibration import load_calibration
-from generator.geometry.camera import CalibratedIntrinsics, Intrinsics, intrinsics_from_config
+from generator.geometry.camera import CalibratedIntrinsics, intrinsics_from_config
 from generator.config import CameraConfig, ConfigError, load_config, validate
 
 DATA = Path(__file__).resolve().parent / "data" / "calibration"
@@ -158,10 +159,20 @@ def test_a_calibration_files_distortion_becomes_the_lens(tmp_path, fmt):
 
 
 def test_without_a_calibration_file_nothing_changes():
-    cam = validate({"camera": {"fx": 300.0, "fy": 299.0}}, "test").camera
-    assert cam.calibration is None
-    assert type(intrinsics_from_config(cam)) is Intrinsics  # so recipes keep their fields
-    assert type(intrinsics_from_config(CameraConfig())) is Intrinsics
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    config = validate({"camera": {"fx": 300.0, "fy": 299.0}}, "test")
+    assert config.camera.calibration is None
+    # a recipe's views record the config's own numbers (principal point at the centre), and nothing else
+    recipe = sample_scene_recipe(config, resolve(config), 0).to_dict()
+    for view in recipe["views"]:
+        assert view["intrinsics"] == {"width": 640, "height": 480, "fx": 300.0, "fy": 299.0, "cx": 320.0, "cy": 240.0}
+        assert view["K"] == [[300.0, 0.0, 320.0], [0.0, 299.0, 240.0], [0.0, 0.0, 1.0]]
+    # the default camera: a 4 mm lens on a 4.8 mm wide sensor, 640 pixels across
+    default = dataclasses.asdict(intrinsics_from_config(CameraConfig()))
+    assert default == pytest.approx({"width": 640, "height": 480, "fx": 640 * 4 / 4.8, "fy": 640 * 4 / 4.8,
+                                     "cx": 320.0, "cy": 240.0})
     assert "calibration" not in validate({}, "test").to_dict()["camera"]  # saved configs stay as they were
 
 
