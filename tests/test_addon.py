@@ -210,12 +210,41 @@ def test_extension_zip_holds_a_valid_manifest_the_generator_and_the_add_on(tmp_p
         manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
         archive.extractall(tmp_path / "extension")
     assert manifest["id"] == "binsynth" and manifest["type"] == "add-on" and manifest["blender_version_min"] >= "4.2.0"
-    for wheel in manifest["wheels"]:
-        assert wheel.removeprefix("./") in names
+    # built without wheels: it lists none (Blender would refuse a listed wheel that is missing) and is for any platform
+    assert manifest["wheels"] == [] and "platforms" not in manifest
+    assert not [n for n in names if n.startswith("wheels/")]
     for required in ("__init__.py", "operators.py", "generator/__init__.py", "generator/config.py",
                      "templates/objects/mug.yaml", "blender_entry.py"):
         assert required in names
     assert any(n.startswith("assets/cache/") for n in names)
+
+
+def test_extension_zip_lists_the_wheels_it_carries_and_their_one_platform(tmp_path, monkeypatch):
+    """The wheel step without the network: pip's download replaced by two wheel files of known bytes."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_extension", REPO / "scripts" / "build_extension.py")
+    build_extension = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build_extension)
+    wheels = {"trimesh-4.4.0-py3-none-any.whl": b"trimesh wheel",
+              "pydantic_core-2.20.1-cp311-cp311-manylinux_2_17_x86_64.whl": b"pydantic-core wheel"}
+
+    def download(folder, platforms):
+        for name, data in wheels.items():
+            (folder / name).write_bytes(data)
+        return sorted(folder / name for name in wheels)
+
+    monkeypatch.setattr(build_extension, "download_wheels", download)
+    zip_path = build_extension.build(tmp_path / "binsynth.zip", build_extension.LINUX_X64, with_wheels=True)
+    with zipfile.ZipFile(zip_path) as archive:
+        manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
+        carried = {name: archive.read(name) for name in archive.namelist() if name.startswith("wheels/")}
+    assert manifest["wheels"] == [f"./wheels/{name}" for name in sorted(wheels)]
+    assert carried == {f"wheels/{name}": data for name, data in wheels.items()}
+    assert manifest["platforms"] == ["linux-x64"]  # binary wheels: the zip is for the OS they were built for
+    source = tomllib.loads((REPO / "blender_addon" / "blender_manifest.toml").read_text(encoding="utf-8"))
+    assert {k: v for k, v in manifest.items() if k not in ("wheels", "platforms")} == \
+           {k: v for k, v in source.items() if k != "wheels"}
 
 
 def test_an_authored_scene_template_is_used_by_headless_runs(addon, tmp_path):
