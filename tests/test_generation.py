@@ -31,7 +31,7 @@ def world_meshes(scene):
 
 
 def bin_mesh(scene):
-    from generator.geometry.shapes import bin_mesh as make
+    from generator.geometry.bins import bin_mesh as make
     b = scene["recipe"]["bin"]
     return make(b["outer_length_m"], b["outer_width_m"], b["height_m"], b["wall_thickness_m"],
                 b["floor_thickness_m"], b["draft_angle_deg"], b["corner_radius_m"])
@@ -251,6 +251,22 @@ def test_an_object_alone_in_the_bin_has_zero_occlusion(tmp_path):
         assert image["difficulty"] == 1
 
 
+def pixel_rays(K: np.ndarray, T_cam_from_world: np.ndarray, width: int, height: int):
+    """World origins and directions of the rays through every pixel centre, row by row."""
+    T_world_from_cam = np.linalg.inv(T_cam_from_world)
+    ys, xs = np.mgrid[0:height, 0:width].reshape(2, -1)
+    rays = (T_world_from_cam[:3, :3] @ (np.linalg.inv(K) @ np.vstack([xs + 0.5, ys + 0.5, np.ones_like(xs)]))).T
+    return np.repeat(T_world_from_cam[None, :3, 3], len(rays), axis=0), rays
+
+
+def first_z(mesh, origins, rays, pick, T_cam_from_world):
+    """Planar depth of the first hit on ``mesh`` through the picked pixels (inf on a miss)."""
+    z = np.full(int(pick.sum()), np.inf)
+    points, index, _ = mesh.ray.intersects_location(origins[pick], rays[pick], multiple_hits=False)
+    z[index] = (points.reshape(-1, 3) @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3])[:, 2]  # (0,) on no hit
+    return z
+
+
 def test_amodal_and_unoccluded_masks_agree_with_ray_casting_and_the_render(any_dataset):
     """A against rays through the pixel centres; p against the bin hit first along the ray (U) and
     the render showing another object on the hidden pixels. No label code is used."""
@@ -263,21 +279,10 @@ def test_amodal_and_unoccluded_masks_agree_with_ray_casting_and_the_render(any_d
     for image in coco["images"]:
         scene = scenes[image["scene_id"]]
         meshes, container = world_meshes(scene), bin_mesh(scene)
-        K = np.array(image["camera"]["K"])
         T = np.array(image["camera"]["T_cam_from_world"])
-        T_world_from_cam = np.linalg.inv(T)
         instance = read_instance_png(any_dataset / image["instance_file"])
         height, width = instance.shape
-        ys, xs = np.mgrid[0:height, 0:width].reshape(2, -1)
-        rays = (T_world_from_cam[:3, :3] @ (np.linalg.inv(K) @ np.vstack([xs + 0.5, ys + 0.5, np.ones_like(xs)]))).T
-        origins = np.repeat(T_world_from_cam[None, :3, 3], len(rays), axis=0)
-
-        def first_z(mesh, pick):
-            """Planar depth of the first hit through the picked pixels (inf on a miss)."""
-            z = np.full(int(pick.sum()), np.inf)
-            points, index, _ = mesh.ray.intersects_location(origins[pick], rays[pick], multiple_hits=False)
-            z[index] = (points @ T[:3, :3].T + T[:3, 3])[:, 2]
-            return z
+        origins, rays = pixel_rays(np.array(image["camera"]["K"]), T, width, height)
 
         for ann in by_image.get(image["id"], []):
             visible = mask_utils.decode(ann["segmentation"]).astype(bool).reshape(-1)
@@ -285,12 +290,12 @@ def test_amodal_and_unoccluded_masks_agree_with_ray_casting_and_the_render(any_d
             # A: the object's own rays, in and outside its mask (its silhouette pixels may differ)
             grown = cv2_dilate(amodal.reshape(height, width)).reshape(-1)
             pick = grown.copy()
-            own = first_z(meshes[ann["instance_id"]], pick)
+            own = first_z(meshes[ann["instance_id"]], origins, rays, pick, T)
             hits = np.zeros_like(amodal)
             hits[pick] = np.isfinite(own)
             assert (hits != amodal).sum() <= 0.05 * amodal.sum() + 2
             # U: the object's hit pixels where the bin is not hit first; p = 1 - |V| / |U|
-            bin_z = first_z(container, pick)
+            bin_z = first_z(container, origins, rays, pick, T)
             in_u = np.zeros_like(amodal)
             in_u[pick] = np.isfinite(own) & ~(bin_z < own - 1e-4)
             in_u |= visible
@@ -347,26 +352,60 @@ def test_rasteriser_depth_matches_the_render_on_visible_pixels(any_dataset):
     assert compared_total >= 0.95 * covered_total, (compared_total, covered_total)  # bowl and mug rims
 
 
-def test_order_records_match_the_coco_labels(dataset):
-    coco = read_json(dataset / "annotations.json")
-    anns = {a["id"]: a for a in coco["annotations"]}
-    for image in coco["images"]:
+def test_order_records_hold_the_occlusions_rays_through_the_pixels_find(tmp_path):
+    """Each view's order record of a pile against geometry: its objects are those the instance map
+    shows on min_visible_pixels or more; a is a parent of b, and b a child of a, where the pixels
+    showing a have b behind them (a ray through the pixel centre meets b, and not the bin first) on
+    about edge_size pixels, depth_diff (b's depth there less the rendered depth) further. No label
+    code is used."""
+    from generator.config import validate
+
+    dataset = tmp_path / "pile"
+    generate_dataset(validate({
+        "dataset": {"scenes": 1, "views_per_scene": 2, "seed": 3, "min_visible_pixels": 10},
+        "camera": {"width": 160, "height": 120, "elevation_deg": [60, 80], "distance_m": [0.8, 0.9]},
+        "objects": {"count": [14, 14], "waves": 2, "classes": {"box": 1, "can": 1, "fruit": 1, "carton": 1}},
+        "render": {"samples": 1, "denoiser": "none", "max_bounces": 2},
+    }, "pile"), dataset)
+    config = read_json(dataset / "manifest.json")["config"]
+    min_visible, min_pixels = config["dataset"]["min_visible_pixels"], config["labels"]["relation_min_pixels"]
+    scenes = {s["scene_id"]: s for s in scene_records(dataset)}
+    edges_checked = 0
+    for image in read_json(dataset / "annotations.json")["images"]:
+        scene = scenes[image["scene_id"]]
         record = read_json(dataset / f"scenes/{image['scene_id']:06d}/order_{image['view_id']:03d}.json")
-        assert (record["image_id"], record["difficulty"]) == (image["id"], image["difficulty"])
-        objects = {o["annotation_id"]: o for o in record["objects"]}
-        assert sorted(objects) == image["annotation_ids"]
-        edges = {(e["occluder"], e["occluded"]): e for e in image["occlusion_edges"]}
-        instance_of = {a: anns[a]["instance_id"] for a in image["annotation_ids"]}
-        for annotation_id, obj in objects.items():
-            ann = anns[annotation_id]
-            assert (obj["id"], obj["occlusion"], obj["layer"]) == (ann["instance_id"], ann["occlusion"], ann["layer"])
-            parents = {(p["id"], p["edge_size"], p["depth_diff"]) for p in obj["parents"]}
-            assert parents == {(instance_of[a], e["pixels"], e["depth_diff"]) for (a, b), e in edges.items()
-                               if b == annotation_id}
-            children = {(c["id"], c["edge_size"]) for c in obj["children"]}
-            assert children == {(instance_of[b], e["pixels"]) for (a, b), e in edges.items() if a == annotation_id}
-        # an occluded object lies behind its occluder
-        assert all(e["depth_diff"] > 0 for e in image["occlusion_edges"])
+        assert record["image_id"] == image["id"]
+        instance = read_instance_png(dataset / image["instance_file"])
+        height, width = instance.shape
+        instance, depth = instance.reshape(-1), read_depth_exr(dataset / image["depth_file"]).reshape(-1)
+        ids, counts = np.unique(instance[instance > 0], return_counts=True)
+        annotated = [int(i) for i, c in zip(ids, counts) if c >= min_visible]
+        assert [o["id"] for o in record["objects"]] == annotated
+
+        T = np.array(image["camera"]["T_cam_from_world"])
+        origins, rays = pixel_rays(np.array(image["camera"]["K"]), T, width, height)
+        meshes, container = world_meshes(scene), bin_mesh(scene)
+        behind = {}  # (a, b) -> (pixels showing a with b behind them, depth of b there less the rendered depth)
+        for b in annotated:
+            pick = (instance != 0) & (instance != b)
+            z = first_z(meshes[b], origins, rays, pick, T)
+            hidden = np.isfinite(z) & ~(first_z(container, origins, rays, pick, T) < z - 1e-4)
+            for a in annotated:
+                shared = hidden & (instance[pick] == a)
+                if shared.any():
+                    behind[a, b] = (int(shared.sum()), float(np.median(z[shared] - depth[pick][shared])))
+
+        parents = {(p["id"], o["id"]): (p["edge_size"], p["depth_diff"]) for o in record["objects"] for p in o["parents"]}
+        children = {(o["id"], c["id"]): (c["edge_size"], c["depth_diff"]) for o in record["objects"] for c in o["children"]}
+        for recorded in (parents, children):
+            for pair, (pixels, depth_diff) in recorded.items():
+                assert pair in behind, pair
+                assert abs(pixels - behind[pair][0]) <= 0.05 * behind[pair][0] + 2, (pair, pixels, behind[pair])
+                assert depth_diff > 0 and abs(depth_diff - behind[pair][1]) < 0.002, (pair, depth_diff, behind[pair])
+            # every pair clearly over the edge threshold is an edge (silhouette pixels may tip one near it)
+            assert {pair for pair, (pixels, _) in behind.items() if pixels > 1.05 * min_pixels + 2} <= set(recorded)
+        edges_checked += len(parents)
+    assert edges_checked >= 4  # 14 objects in two waves: some lie on others
 
 
 def test_gravity_layout_agrees_with_vertical_rays(dataset):
@@ -398,13 +437,25 @@ def test_gravity_layout_agrees_with_vertical_rays(dataset):
                 assert above.sum() >= 0.8 * child["edge_size"] - 10
 
 
-def test_timing_records(dataset):
+def test_timing_records_fit_the_clock_between_the_files(dataset):
+    """Each scene's recorded stage times against the files' modification times: what a view took to
+    render and label fits between the previous file and its colour image and takes most of that
+    time; a scene's build, drop and first view fit after the scene before it (or the run's start)."""
     views = read_json(dataset / "manifest.json")["config"]["dataset"]["views_per_scene"]
-    for path in sorted((dataset / "scenes").glob("*/timing.json")):
-        timing = read_json(path)
-        assert set(timing) == {"build_s", "physics_s", "render_s_per_view", "labels_s_per_view"}
+    previous_end = (dataset / "config.yaml").stat().st_mtime  # written before the first scene starts
+    slack = 0.05  # file times come from a coarser clock than perf_counter
+    for scene_dir in sorted(p for p in (dataset / "scenes").iterdir() if p.is_dir()):
+        timing = read_json(scene_dir / "timing.json")
         assert len(timing["render_s_per_view"]) == len(timing["labels_s_per_view"]) == views
-        assert timing["physics_s"] > 0 and all(t > 0 for t in timing["render_s_per_view"] + timing["labels_s_per_view"])
+        colour_written = [(scene_dir / f"rgb_{v:03d}.png").stat().st_mtime for v in range(views)]
+        order_written = [(scene_dir / f"order_{v:03d}.json").stat().st_mtime for v in range(views)]
+        first = timing["build_s"] + timing["physics_s"] + timing["render_s_per_view"][0] + timing["labels_s_per_view"][0]
+        assert 0 < first <= colour_written[0] - previous_end + slack
+        for v in range(1, views):
+            recorded = timing["render_s_per_view"][v] + timing["labels_s_per_view"][v]
+            elapsed = colour_written[v] - order_written[v - 1]
+            assert 0.5 * elapsed <= recorded <= elapsed + slack, (scene_dir.name, v, recorded, elapsed)
+        previous_end = (scene_dir / "scene.json").stat().st_mtime
 
 
 def test_difficulty_mix_is_steered_and_reported(tmp_path):
