@@ -19,7 +19,7 @@ from generator.config import validate
 from generator.datasets import deepest_penetration, placements, posed_meshes
 from generator.library import resolve
 from generator.backend import SceneSkippedWarning
-from generator.geometry.shapes import bin_mesh
+from generator.geometry.bins import bin_mesh
 from tests.conftest import REPO, generate_dataset, read_json
 
 RENDER = {"samples": 1, "denoiser": "none", "max_bounces": 2}
