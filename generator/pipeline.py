@@ -27,6 +27,7 @@ from generator.labels.layout import DIFFICULTY_EMPTY
 from generator.labels.masks import view_masks
 from generator.geometry.lens import Lens, lens_for
 from generator.library import Library
+from generator.materials import MIRRORING, SEE_THROUGH
 from generator.recipe import SceneRecipe, sample_scene_recipe
 from generator.backend import Backend, PhysicsResult, RenderedView, SceneSkippedWarning, UnsettledScene
 from generator.io.jsonfile import rounded
@@ -37,9 +38,6 @@ from generator import annotations as annotation_labels
 from generator.annotations import coco, order
 
 SENSOR_STREAM = 11  # the depth sensor draws from rng([seed, scene, view, 11]): nothing else moves
-# Material families (recipe.FINISHES) a depth sensor sees through, and those that mirror its light.
-TRANSPARENT_FAMILIES = ("clear_plastic", "glass")
-METAL_FAMILIES = ("metal", "brushed_metal")
 
 
 @dataclass
@@ -132,7 +130,7 @@ def _sensor_depth(rendered: RenderedView, recipe: SceneRecipe, meshes: dict, bin
                               (rendered.depth, rendered.instance_map, view.intrinsics.K))
     rng = np.random.default_rng([recipe.seed, recipe.scene_id, view.view_id, SENSOR_STREAM])
     return measure(SensorView(depth, instance_map, K, view.T_cam_from_world, meshes, bin_mesh,
-                              _surface_ids(recipe, TRANSPARENT_FAMILIES), _surface_ids(recipe, METAL_FAMILIES),
+                              _surface_ids(recipe, SEE_THROUGH), _surface_ids(recipe, MIRRORING),
                               rendered.infrared, rng), cfg)
 
 
