@@ -13,10 +13,10 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_serializer, model_validator
 
 from generator.errors import ConfigError
+from generator.io.user_files import parse_yaml, read_yaml
 from generator.schema import FloatRange, IntRange, Section
 from generator.sensors import DEPTH_SENSORS
 from generator.sensors.measurement import DepthRange
@@ -500,11 +500,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
         raise ConfigError(f"--set {text!r}: expected key.path=value")
-    try:
-        value = yaml.safe_load(raw)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {text!r}: value is not valid YAML ({exc.problem})") from None
-    return key.strip().split("."), value
+    return key.strip().split("."), parse_yaml(raw, f"--set {text!r}")
 
 
 def apply_overrides(raw: dict[str, Any], overrides: list[str], source: str) -> dict[str, Any]:
@@ -559,22 +555,8 @@ def _describe(exc: ValidationError) -> str:
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
-    path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{source}: config file not found") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{source}: not a text file (a YAML config is UTF-8 text)") from None
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read config ({exc.strerror})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{source}: invalid YAML{where}") from None
+    raw = read_yaml(Path(path), "config")
     if raw is not None and not isinstance(raw, dict):
         raise ConfigError(f"{source}: top level must be a mapping of sections")
     return validate(apply_overrides(raw or {}, overrides or [], source), source)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import resource
 import time
 
@@ -24,21 +25,21 @@ def test_an_alias_bomb_is_refused_at_once_without_growing(tmp_path):
     assert path.stat().st_size < 1024
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     start = time.perf_counter()
-    with pytest.raises(ConfigError, match=r"bomb\.yaml: line 2 aliases \(\*name\) are not allowed"):
+    with pytest.raises(ConfigError, match=r"bomb\.yaml: invalid YAML at line 2: aliases \(\*name\) are not allowed"):
         read_yaml(path, "config")
     assert time.perf_counter() - start < 1.0
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before < 50 * 1024  # kB
 
 
 def test_a_key_given_twice_is_refused_at_any_depth():
-    with pytest.raises(ConfigError, match=r"c\.yaml: line 3 key 'dataset' is given twice"):
+    with pytest.raises(ConfigError, match=r"c\.yaml: invalid YAML at line 3: key 'dataset' is given twice"):
         parse_yaml("dataset: {scenes: 2}\ncamera: {width: 64}\ndataset: {scenes: 3}\n", "c.yaml")
-    with pytest.raises(ConfigError, match=r"c\.yaml: line 3 key 'width' is given twice"):
+    with pytest.raises(ConfigError, match=r"c\.yaml: invalid YAML at line 3: key 'width' is given twice"):
         parse_yaml("camera:\n  width: 64\n  width: 128\n", "c.yaml")
 
 
 def test_syntax_errors_name_the_file_and_line():
-    with pytest.raises(ConfigError, match=r"^c\.yaml: line 2 "):
+    with pytest.raises(ConfigError, match=r"^c\.yaml: invalid YAML at line 2: "):
         parse_yaml("a: 1\nb: c: d\n", "c.yaml")
 
 
@@ -55,11 +56,11 @@ def test_only_regular_files_of_bounded_size_are_read(tmp_path):
     big.write_bytes(b"# padding\n" * 200_000)
     with pytest.raises(ConfigError, match=r"big\.yaml: config is 2000000 bytes; at most 1048576 are read"):
         read_text(big, "config")
-    with pytest.raises(DatasetError, match="missing.json: scene record cannot be read"):
+    with pytest.raises(DatasetError, match="missing.json: scene record file not found"):
         read_text(tmp_path / "missing.json", "scene record", error=DatasetError)
     binary = tmp_path / "binary.yaml"
     binary.write_bytes(b"a: \xff\xfe\n")
-    with pytest.raises(ConfigError, match=r"binary\.yaml: config is not UTF-8 text \(byte 3\)"):
+    with pytest.raises(ConfigError, match=r"binary\.yaml: not a text file \(a config is UTF-8 text; byte 3 is not\)"):
         read_text(binary, "config")
 
 
@@ -73,3 +74,30 @@ plain = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow
 def test_yaml_without_aliases_or_repeats_reads_as_pyyaml_reads_it(value):
     text = yaml.safe_dump(value)
     assert parse_yaml(text, "v.yaml") == yaml.safe_load(text)
+
+
+def test_generate_refuses_an_alias_bomb_a_repeated_section_and_dev_zero_as_config_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    bomb, repeated = tmp_path / "bomb.yaml", tmp_path / "repeated.yaml"
+    bomb.write_text(BILLION_LAUGHS, encoding="utf-8")
+    repeated.write_text("dataset: {scenes: 1}\ncamera: {width: 64}\ndataset: {scenes: 5}\n", encoding="utf-8")
+    cases = {bomb: "invalid YAML at line 2: aliases", repeated: "invalid YAML at line 3: key 'dataset' is given twice",
+             Path("/dev/zero"): "config is not a regular file"}
+    for config, message in cases.items():
+        out = tmp_path / f"out_{config.name}"
+        result = subprocess.run([sys.executable, "-m", "generator", "generate", "--config", str(config), "--out", str(out)],
+                                cwd=REPO, capture_output=True, text=True, timeout=120)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2 and len(lines) == 1 and message in lines[0] and str(config) in lines[0], result.stderr
+        assert not out.exists()
+    fine = tmp_path / "fine.yaml"
+    fine.write_text("dataset: {scenes: 1}\n", encoding="utf-8")
+    result = subprocess.run([sys.executable, "-m", "generator", "generate", "--config", str(fine), "--out",
+                             str(tmp_path / "o"), "--set", "camera.width=[&a 1, *a]"], cwd=REPO, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 2 and "--set 'camera.width=[&a 1, *a]': invalid YAML" in result.stderr, result.stderr
+    assert not (tmp_path / "o").exists()

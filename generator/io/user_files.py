@@ -20,6 +20,8 @@ def read_text(path: Path, what: str, max_bytes: int = MAX_YAML_BYTES, error: typ
     naming the file and ``what`` it was read as."""
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # a FIFO must not block the open
+    except FileNotFoundError:
+        raise error(f"{path}: {what} file not found") from None
     except OSError as exc:
         raise error(f"{path}: {what} cannot be read ({exc.strerror or exc})") from None
     with os.fdopen(fd, "rb") as stream:
@@ -34,7 +36,7 @@ def read_text(path: Path, what: str, max_bytes: int = MAX_YAML_BYTES, error: typ
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{path}: {what} is not UTF-8 text (byte {exc.start})") from None
+        raise error(f"{path}: not a text file (a {what} is UTF-8 text; byte {exc.start} is not)") from None
 
 
 class _StrictLoader(yaml.SafeLoader):
@@ -68,9 +70,9 @@ def parse_yaml(text: str, source: str | Path, error: type[Exception] = ConfigErr
         return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
+        where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise error(f"{source}:{where} {problem}") from None
+        raise error(f"{source}: invalid YAML{where}: {problem}") from None
     except RecursionError:
         raise error(f"{source}: nested too deeply") from None
 
