@@ -67,10 +67,13 @@ def _parser() -> argparse.ArgumentParser:
     ev_pose.add_argument("--pred", required=True, type=Path, help="JSON list of {annotation_id, R, t}")
     ev_pose.add_argument("--out", type=Path, help="also write the figures as JSON here")
 
-    export = sub.add_parser("export", help="write a dataset in another format (BOP, MetaGraspNet)")
+    from generator.exports import EXPORTERS
+
+    export = sub.add_parser("export", help="write a dataset in another format "
+                                           f"({', '.join(e.title for e in EXPORTERS.values())})")
     export.add_argument("dataset", type=Path)
     export.add_argument("out", type=Path, help="new output directory")
-    export.add_argument("--format", choices=("bop", "metagraspnet"), default="bop")
+    export.add_argument("--format", choices=tuple(EXPORTERS), default="bop")
     export.add_argument("--depth", choices=("ground_truth", "sensor"), default="ground_truth",
                         help="which depth fills BOP's depth/ and MetaGraspNet's npz depth: the render's ground "
                              "truth or the simulated sensor's (datasets generated with sensor.depth.model set)")
@@ -137,15 +140,16 @@ def _worker(args) -> int:
 
 
 def _evaluate_poses(args) -> int:
-    from generator.datasets import model_points
     from generator.evaluate.metrics import EvaluationError
-    from generator.evaluate.poses import pose_accuracy
+    from generator.evaluate.poses import model_points, pose_accuracy
     from generator.io import atomic
+    from generator.reader import DatasetReader
 
-    gt = _read_json(args.dataset / "annotations.json", "annotations")
+    dataset = DatasetReader(args.dataset)
+    gt = _read_dataset(dataset)
     predictions = _read_json(args.pred, "pose predictions")
     try:
-        result = pose_accuracy(gt, predictions, model_points(args.dataset, gt))
+        result = pose_accuracy(gt, predictions, model_points(dataset))
     except EvaluationError as exc:
         raise UsageError(f"{args.pred}: {exc}") from None
     print(f"ADD < 0.1 d: {result['ADD_accuracy_0.1d']:.4f}  ADD-S < 0.1 d: {result['ADD-S_accuracy_0.1d']:.4f}  "
@@ -158,16 +162,11 @@ def _evaluate_poses(args) -> int:
 def _export(args) -> int:
     if not (args.dataset / "annotations.json").is_file():
         raise UsageError(f"{args.dataset}: not a finished binsynth dataset (annotations.json missing)")
-    if args.format == "metagraspnet":
-        from generator.exports.metagraspnet import export_metagraspnet
+    from generator.exports import EXPORTERS
 
-        counts = export_metagraspnet(args.dataset, args.out, depth=args.depth)
-        print(f"wrote MetaGraspNet: {counts['scenes']} scenes, {counts['images']} images to {args.out}")
-        return 0
-    from generator.exports.bop import export_bop
-
-    counts = export_bop(args.dataset, args.out, depth=args.depth)
-    print(f"wrote BOP: {counts['scenes']} scenes, {counts['images']} images, {counts['models']} models to {args.out}")
+    exporter = EXPORTERS[args.format]
+    counts = exporter.export(args.dataset, args.out, args.depth)
+    print(f"wrote {exporter.title}: {', '.join(f'{n} {what}' for what, n in counts.items())} to {args.out}")
     return 0
 
 
@@ -175,12 +174,13 @@ def _evaluate_grasps(args) -> int:
     from generator.evaluate.metrics import EvaluationError
     from generator.grasps.evaluate import evaluate_grasps, format_grasp_table
     from generator.io import atomic
+    from generator.reader import DatasetReader
 
-    gt = _read_json(args.dataset / "annotations.json", "annotations")
+    dataset = DatasetReader(args.dataset)
+    _read_dataset(dataset)
     predictions = _read_json(args.pred, "grasp predictions")
-    config = load_config(args.dataset / "config.yaml")
     try:
-        result = evaluate_grasps(args.dataset, gt, predictions, args.tau, config.grasps.suction_radius_m)
+        result = evaluate_grasps(dataset, predictions, args.tau, dataset.config.grasps.suction_radius_m)
     except EvaluationError as exc:
         raise UsageError(f"{args.pred}: {exc}") from None
     except (KeyError, TypeError, IndexError, ValueError) as exc:  # damaged or hand-edited records
@@ -292,6 +292,14 @@ def _validate(args) -> int:
     return 0
 
 
+def _read_dataset(dataset) -> dict:
+    """The dataset's annotations.json, read before any other of its files."""
+    try:
+        return dataset.coco
+    except DatasetError as exc:
+        raise UsageError(f"annotations: {exc}") from None
+
+
 def _read_json(path: Path, what: str):
     from generator.io.jsonfile import read_json
 
@@ -312,10 +320,12 @@ def _read_yaml(path: Path, what: str):
 
 def _preview(args) -> int:
     from generator.exports.preview import write_previews
+    from generator.reader import DatasetReader
 
-    coco = _read_json(args.dataset / "annotations.json", "annotations")
+    dataset = DatasetReader(args.dataset)
+    _read_dataset(dataset)
     out = args.out or args.dataset / "previews"
-    written = write_previews(args.dataset, coco, out, superquadrics=args.superquadrics)
+    written = write_previews(dataset, out, superquadrics=args.superquadrics)
     print(f"wrote {len(written)} preview images to {out}")
     return 0
 

@@ -9,14 +9,12 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from generator.errors import ConfigError
 from generator.config import validate
-from generator.library import resolve
+from generator.errors import ConfigError, DatasetError
 from generator.io import dataset_files
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
-from generator.errors import DatasetError
-from generator.io.jsonfile import read_json
-from generator.reader import load_dataset_config
+from generator.library import resolve
+from generator.reader import DatasetReader
 
 BLANK_RGB_SPREAD = 2  # an RGB view whose pixel values span at most this is blank (a failed render)
 
@@ -56,16 +54,17 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
         if run["binsynth_version"] != first["binsynth_version"]:
             raise DatasetError(f"{shard_dir}: made by binsynth {run['binsynth_version']}, "
                                f"{shard_dirs[0]} by {first['binsynth_version']}")
-    owner: dict[int, Path] = {}
+    shards = [DatasetReader(d) for d in shard_dirs]
+    owner: dict[int, DatasetReader] = {}
     duplicates = []
-    for shard_dir in shard_dirs:
-        for scene_dir in sorted((shard_dir / dataset_files.SCENES).glob("[0-9]" * 6)):
+    for shard in shards:
+        for scene_dir in sorted((shard.root / dataset_files.SCENES).glob("[0-9]" * 6)):
             if not (scene_dir / dataset_files.SCENE_RECORD).is_file():
                 continue
             scene_id = int(scene_dir.name)
             if scene_id in owner:
                 duplicates.append(scene_id)
-            owner.setdefault(scene_id, shard_dir)
+            owner.setdefault(scene_id, shard)
     if duplicates:
         raise DatasetError(f"scenes {sorted(set(duplicates))[:10]} appear in more than one shard")
     try:
@@ -74,53 +73,34 @@ def merge(out: Path, shard_dirs: list[Path]) -> dict:
     except ConfigError as exc:
         raise DatasetError(str(exc)) from None
     missing = sorted(set(range(config.dataset.scenes)) - set(owner))
-    records = [dataset_files.read_scene_record(owner[i], i) for i in sorted(owner)]
+    records = [owner[i].scene(i) for i in sorted(owner)]
     for image in (im for record in records for im in record["images"]):
-        record_files(owner[image["scene_id"]], image)  # a record naming a file outside its shard is not merged
+        owner[image["scene_id"]].image_files(image)  # a record naming a file outside its shard is not merged
 
     merged_shard = dataset_files.Shard(0, 1)
     run = dataset_files.run_record(first["config"], merged_shard, first["binsynth_version"])
     dataset_files.prepare_output_dir(out, overwrite=False, run=run)
     for scene_id in sorted(owner):
         name = dataset_files.scene_dir_name(scene_id)
-        _link_or_copy_tree(owner[scene_id] / dataset_files.SCENES / name, out / dataset_files.SCENES / name)
+        _link_or_copy_tree(owner[scene_id].root / dataset_files.SCENES / name, out / dataset_files.SCENES / name)
     shutil.copy2(shard_dirs[0] / dataset_files.CONFIG, out / dataset_files.CONFIG)
-    blender = read_json(shard_dirs[0] / dataset_files.MANIFEST).get("blender_version", "unknown") \
+    blender = shards[0].manifest.get("blender_version", "unknown") \
         if (shard_dirs[0] / dataset_files.MANIFEST).is_file() else "unknown"
     pipeline.finalize(out, config, library, records, blender, pipeline.StageTimes(), merged_shard,
                       extra={"merged_from": [str(d) for d in shard_dirs], "missing_scenes": missing})
     return {"scenes": len(owner), "missing": missing}
 
 
-def model_points(root: Path, coco: dict) -> dict[int, np.ndarray]:
-    """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
-    library = resolve(load_dataset_config(root), str(root / dataset_files.CONFIG))
-    images = {im["id"]: im for im in coco["images"]}
-    objects = {}
-    for scene_id in sorted({im["scene_id"] for im in coco["images"]}):
-        for obj in dataset_files.read_scene_record(root, scene_id)["recipe"]["objects"]:
-            objects[(scene_id, obj["instance_id"])] = obj
-    points = {}
-    for ann in coco["annotations"]:
-        obj = objects[(images[ann["image_id"]]["scene_id"], ann["instance_id"])]
-        points[ann["id"]] = np.asarray(library.geometry(obj["template"], obj["dimensions"]).mesh.vertices)
-    return points
-
-
-def record_files(root: Path, image: dict) -> tuple[Path, Path, Path]:
-    """(rgb, depth, instance) files of an image record, each checked to lie inside the dataset."""
-    return tuple(dataset_files.dataset_file(root, image.get(key)) for key in ("file_name", "depth_file", "instance_file"))
-
-
 def validate_dataset(root: Path) -> list[str]:
     """Every problem found (files present and decodable, ids consistent, records agreeing, label
     invariants of docs/labels.md); [] if none. A damaged dataset gives problems, never an exception."""
+    dataset = DatasetReader(root)
     problems: list[str] = []
     for name in (dataset_files.MARKER, dataset_files.RUN, dataset_files.CONFIG, dataset_files.MANIFEST, dataset_files.ANNOTATIONS):
         if not (root / name).is_file():
             problems.append(f"{name}: missing")
     try:
-        coco = read_json(root / dataset_files.ANNOTATIONS)
+        coco = dataset.coco
         images = {im["id"]: im for im in coco["images"]}
         annotations = list(coco["annotations"])
         categories = {c["id"] for c in coco["categories"]}
@@ -151,14 +131,14 @@ def validate_dataset(root: Path) -> list[str]:
     for image in images.values():
         try:
             scene_ids.add(image["scene_id"])
-            problems += _check_image(root, image, by_image.get(image["id"], []))
+            problems += _check_image(dataset, image, by_image.get(image["id"], []))
         except DatasetError as exc:
             problems.append(f"image {image.get('id')}: {exc}")
         except (KeyError, TypeError, ValueError) as exc:
             problems.append(f"image {image.get('id')}: malformed record ({type(exc).__name__}: {exc})")
     for scene_id in sorted(scene_ids, key=str):
         try:
-            problems += _check_scene_record(root, scene_id, images, by_image)
+            problems += _check_scene_record(dataset, scene_id, images, by_image)
         except DatasetError as exc:
             problems.append(f"scene {scene_id}: {exc}")
         except (KeyError, TypeError, ValueError) as exc:
@@ -166,9 +146,9 @@ def validate_dataset(root: Path) -> list[str]:
     return problems
 
 
-def _check_scene_record(root: Path, scene_id: int, images: dict, by_image: dict) -> list[str]:
+def _check_scene_record(dataset: DatasetReader, scene_id: int, images: dict, by_image: dict) -> list[str]:
     """The scene record agrees with annotations.json, its poses are finite rigid transforms."""
-    record = dataset_files.read_scene_record(root, scene_id)
+    record = dataset.scene(scene_id)
     problems = []
     listed = {im["id"]: im for im in record["images"]}
     if listed != {i: im for i, im in images.items() if im["scene_id"] == scene_id}:
@@ -183,12 +163,12 @@ def _check_scene_record(root: Path, scene_id: int, images: dict, by_image: dict)
     return problems
 
 
-def _check_sensor_files(root: Path, image: dict, label: str, shape: tuple[int, int]) -> list[str]:
+def _check_sensor_files(dataset: DatasetReader, image: dict, label: str, shape: tuple[int, int]) -> list[str]:
     """The depth sensor's measurement and infrared views (sensor.depth), where the record names them."""
     problems = []
     try:
         if "sensor_depth_file" in image:
-            measured = read_depth_exr(dataset_files.dataset_file(root, image["sensor_depth_file"]))
+            measured = read_depth_exr(dataset.file(image["sensor_depth_file"]))
             if measured.shape != shape:
                 problems.append(f"{label}: sensor depth is not {shape[1]}x{shape[0]}")
             elif not np.isfinite(measured).all() or (measured < 0).any():
@@ -196,17 +176,17 @@ def _check_sensor_files(root: Path, image: dict, label: str, shape: tuple[int, i
         infrared = image.get("sensor", {}).get("infrared")  # the pair's own (pinhole) camera
         pair_shape = (infrared["height"], infrared["width"]) if infrared else shape
         for name in image.get("infrared_files", []):
-            if read_rgb_png(dataset_files.dataset_file(root, name)).shape[:2] != pair_shape:
+            if read_rgb_png(dataset.file(name)).shape[:2] != pair_shape:
                 problems.append(f"{label}: infrared view {name} is not {pair_shape[1]}x{pair_shape[0]}")
     except DatasetError as exc:
         problems.append(f"{label}: {exc}")
     return problems
 
 
-def _check_image(root: Path, image: dict, annotations: list[dict]) -> list[str]:
+def _check_image(dataset: DatasetReader, image: dict, annotations: list[dict]) -> list[str]:
     label = f"image {image['id']}"
     shape = (image["height"], image["width"])
-    rgb_file, depth_file, instance_file = record_files(root, image)
+    rgb_file, depth_file, instance_file = dataset.image_files(image)
     try:
         rgb, depth, instance = read_rgb_png(rgb_file), read_depth_exr(depth_file), read_instance_png(instance_file)
     except DatasetError as exc:
@@ -218,7 +198,7 @@ def _check_image(root: Path, image: dict, annotations: list[dict]) -> list[str]:
         problems.append(f"{label}: the RGB image is blank (one colour everywhere)")
     if not np.isfinite(depth).all() or (depth < 0).any():
         problems.append(f"{label}: depth has negative or non-finite values")
-    problems += _check_sensor_files(root, image, label, shape)
+    problems += _check_sensor_files(dataset, image, label, shape)
     for ann in annotations:
         where = f"{label} annotation {ann['id']}"
         try:
@@ -244,23 +224,6 @@ def _check_image(root: Path, image: dict, annotations: list[dict]) -> list[str]:
     if sorted(image.get("annotation_ids", [])) != sorted(a["id"] for a in annotations):
         problems.append(f"{label}: annotation_ids differ from its annotations")
     return problems
-
-
-def placements(record: dict) -> list[tuple[str, dict, np.ndarray]]:
-    """(template, dimensions, T_world_from_object) of a scene record's kept objects."""
-    dimensions = {o["instance_id"]: o["dimensions"] for o in record["recipe"]["objects"]}
-    return [(o["template"], dimensions[o["instance_id"]], np.asarray(o["T_world_from_object"], dtype=float))
-            for o in record["objects"]]
-
-
-def posed_meshes(placed: list[tuple[str, dict, np.ndarray]], library) -> list:
-    """The objects' meshes posed in the world frame, as rendered."""
-    meshes = []
-    for template, dimensions, pose in placed:
-        mesh = library.mesh(template, dimensions)
-        mesh.apply_transform(pose)
-        meshes.append(mesh)
-    return meshes
 
 
 def deepest_penetration(meshes: list) -> tuple[float, int, int]:

@@ -1,10 +1,16 @@
-"""Reading a generated dataset back."""
+"""Reading a generated dataset back: every command that reads one opens it through a DatasetReader,
+so that each file a record names is found through one containment check."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
+import numpy as np
+
 from generator.io import dataset_files
+from generator.io.jsonfile import read_json
 
 
 def load_dataset_config(root: Path):
@@ -13,3 +19,143 @@ def load_dataset_config(root: Path):
     from generator.config import load_config
 
     return load_config(Path(root) / dataset_files.CONFIG)
+
+
+def placements(record: dict) -> list[tuple[str, dict, np.ndarray]]:
+    """(template, dimensions, T_world_from_object) of a scene record's kept objects."""
+    dimensions = {o["instance_id"]: o["dimensions"] for o in record["recipe"]["objects"]}
+    return [(o["template"], dimensions[o["instance_id"]], np.asarray(o["T_world_from_object"], dtype=float))
+            for o in record["objects"]]
+
+
+def posed_meshes(placed: list[tuple[str, dict, np.ndarray]], library) -> list:
+    """The objects' meshes posed in the world frame, as rendered."""
+    meshes = []
+    for template, dimensions, pose in placed:
+        mesh = library.mesh(template, dimensions)
+        mesh.apply_transform(pose)
+        meshes.append(mesh)
+    return meshes
+
+
+@dataclass(frozen=True)
+class ImageCamera:
+    """An image's camera as its record states it (OpenCV frame, metres, pixels)."""
+
+    K: np.ndarray
+    T_cam_from_world: np.ndarray
+    width: int
+    height: int
+
+
+class DatasetReader:
+    """A dataset folder opened once: its config, library, COCO file, scene records and files, each
+    read when first asked for. The files it hands out are those its records name, refused when
+    they lie outside the dataset (``dataset_files.dataset_file``)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self._scenes: dict[int, dict] = {}
+
+    def file(self, relative) -> Path:
+        """The file a record names, relative to the dataset root."""
+        return dataset_files.dataset_file(self.root, relative)
+
+    def scene_file(self, scene_id: int, name: str) -> Path:
+        return self.file(f"{dataset_files.SCENES}/{dataset_files.scene_dir_name(scene_id)}/{name}")
+
+    # --- the dataset ----------------------------------------------------------------------------
+
+    @cached_property
+    def config(self):
+        return load_dataset_config(self.root)
+
+    @cached_property
+    def library(self):
+        from generator.library import resolve
+
+        return resolve(self.config, str(self.root / dataset_files.CONFIG))
+
+    @cached_property
+    def coco(self) -> dict:
+        return read_json(self.root / dataset_files.ANNOTATIONS)
+
+    @cached_property
+    def manifest(self) -> dict:
+        return read_json(self.root / dataset_files.MANIFEST)
+
+    @property
+    def images(self) -> list[dict]:
+        return self.coco["images"]
+
+    @property
+    def annotations(self) -> list[dict]:
+        return self.coco["annotations"]
+
+    @cached_property
+    def categories(self) -> dict[int, dict]:
+        return {c["id"]: c for c in self.coco["categories"]}
+
+    @cached_property
+    def annotations_by_image(self) -> dict[int, list[dict]]:
+        """Image id -> its annotations, in file order (an image without any is absent)."""
+        grouped: dict[int, list] = {}
+        for ann in self.annotations:
+            grouped.setdefault(ann["image_id"], []).append(ann)
+        return grouped
+
+    def scene_ids(self) -> list[int]:
+        """The scenes annotations.json has images of, in order."""
+        return sorted({im["scene_id"] for im in self.images})
+
+    # --- per scene ------------------------------------------------------------------------------
+
+    def scene(self, scene_id: int) -> dict:
+        """The scene's record (``scene.json``)."""
+        if scene_id not in self._scenes:
+            self._scenes[scene_id] = read_json(self.scene_file(scene_id, dataset_files.SCENE_RECORD))
+        return self._scenes[scene_id]
+
+    def scene_images(self, scene_id: int) -> list[dict]:
+        """The scene's images in annotations.json, in file order."""
+        return [im for im in self.images if im["scene_id"] == scene_id]
+
+    def objects(self, scene_id: int) -> dict[int, dict]:
+        """Instance id -> recipe entry (template, dimensions, category, material) of each object
+        kept in the bin, in the scene record's order."""
+        record = self.scene(scene_id)
+        recipe = {o["instance_id"]: o for o in record["recipe"]["objects"]}
+        return {o["instance_id"]: recipe[o["instance_id"]] for o in record["objects"]}
+
+    def poses(self, scene_id: int) -> dict[int, np.ndarray]:
+        """Instance id -> T_world_from_object of each object kept in the bin."""
+        return {o["instance_id"]: np.array(o["T_world_from_object"]) for o in self.scene(scene_id)["objects"]}
+
+    def object_meshes(self, scene_id: int) -> dict[int, object]:
+        """Instance id -> the object's mesh in its own frame (a copy)."""
+        return {i: self.library.mesh(o["template"], o["dimensions"]) for i, o in self.objects(scene_id).items()}
+
+    def scene_grasps(self, scene_id: int) -> dict | None:
+        """The scene's grasp file (``grasps.json``), None when generated without grasp labels."""
+        record = self.scene(scene_id)
+        return read_json(self.file(record["grasps"]["file"])) if record.get("grasps") else None
+
+    def scene_timing(self, scene_id: int) -> dict | None:
+        path = self.scene_file(scene_id, dataset_files.SCENE_TIMING)
+        return read_json(path) if path.is_file() else None
+
+    # --- per image ------------------------------------------------------------------------------
+
+    @staticmethod
+    def camera(image: dict) -> "ImageCamera":
+        camera = image["camera"]
+        return ImageCamera(np.array(camera["K"]), np.array(camera["T_cam_from_world"]), image["width"], image["height"])
+
+    def image_files(self, image: dict) -> tuple[Path, Path, Path]:
+        """(rgb, depth, instance) files of an image record."""
+        return tuple(self.file(image.get(key)) for key in ("file_name", "depth_file", "instance_file"))
+
+    def order_objects(self, image: dict) -> list[dict]:
+        """The objects of the view's order record (``order_VVV.json``)."""
+        name = dataset_files.view_files(image["scene_id"], image["view_id"])["order"]
+        return read_json(self.file(name))["objects"]

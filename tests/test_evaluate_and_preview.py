@@ -141,8 +141,8 @@ def test_keypoint_oks_ap_with_per_class_sigmas(gt):
 def test_add_and_add_s(dataset, gt, tmp_path):
     import trimesh
 
-    from generator.evaluate.poses import add_scores, pose_accuracy
-    from generator.datasets import model_points
+    from generator.evaluate.poses import add_scores, model_points, pose_accuracy
+    from generator.reader import DatasetReader
 
     # a cylinder turned about its own axis: ADD sees the turn, ADD-S does not
     points = trimesh.creation.cylinder(radius=0.05, height=0.1, sections=64).vertices
@@ -153,7 +153,7 @@ def test_add_and_add_s(dataset, gt, tmp_path):
     add, add_s = add_scores(points, np.eye(3), np.zeros(3), np.eye(3), [0.0, 0.03, 0.04])
     assert add == pytest.approx(0.05) and add_s <= add
 
-    models = model_points(dataset, gt)
+    models = model_points(DatasetReader(dataset))
     perfect = [{"annotation_id": a["id"], **a["pose"]} for a in gt["annotations"]]
     assert pose_accuracy(gt, perfect, models)["ADD_accuracy_0.1d"] == 1.0
     off = [{"annotation_id": a["id"], "R": a["pose"]["R"],

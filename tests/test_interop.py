@@ -9,6 +9,7 @@ with K, their sample scene's order files."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -25,9 +26,11 @@ from generator.geometry.raster import rasterize_depth
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 
 
-def _export(dataset, out, fmt):
+def _export(dataset, out, fmt, hash_seed="0"):
+    """``python -m generator export`` in a process of its own."""
     result = subprocess.run([sys.executable, "-m", "generator", "export", str(dataset), str(out), "--format", fmt],
-                            cwd=REPO, capture_output=True, text=True, timeout=300)
+                            cwd=REPO, capture_output=True, text=True, timeout=300,
+                            env={**os.environ, "PYTHONHASHSEED": hash_seed})
     assert result.returncode == 0, result.stderr
     return out
 
@@ -294,17 +297,18 @@ def test_metagraspnet_files_keys_units_and_round_trip(exported):
                     assert (triplets[k, 2] == 2) == shown_here
 
 
-def test_exports_are_deterministic(dataset, tmp_path):
-    from generator.exports.bop import export_bop
-    from generator.exports.metagraspnet import export_metagraspnet
+def test_every_format_exports_the_same_bytes_from_two_processes(dataset, tmp_path):
+    """Each process has its own hash seed (set and dict orders of strings differ between them) and
+    its own caches: two exports of one dataset must agree in every file name and byte."""
+    from generator.exports import EXPORTERS
 
-    for name, export in (("bop", export_bop), ("mgn", export_metagraspnet)):
-        first, second = tmp_path / f"{name}1", tmp_path / f"{name}2"
-        export(dataset, first)
-        export(dataset, second)
+    for fmt in EXPORTERS:
+        first = _export(dataset, tmp_path / f"{fmt}1", fmt, hash_seed="1")
+        second = _export(dataset, tmp_path / f"{fmt}2", fmt, hash_seed="2")
         files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
-        assert files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
-        assert all((first / p).read_bytes() == (second / p).read_bytes() for p in files)
+        assert files and files == sorted(p.relative_to(second) for p in second.rglob("*") if p.is_file())
+        differing = [p for p in files if (first / p).read_bytes() != (second / p).read_bytes()]
+        assert not differing, (fmt, differing[:5])
 
 
 def test_metagraspnet_export_of_a_damaged_dataset_is_one_line_and_leaves_nothing(dataset, tmp_path):

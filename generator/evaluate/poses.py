@@ -8,6 +8,7 @@ from pycocotools.cocoeval import COCOeval
 from scipy.spatial import cKDTree
 
 from generator.evaluate.metrics import ABSENT, EvaluationError, _finite_numbers, _quiet, _results, check_predictions, load_ground_truth
+from generator.reader import DatasetReader
 
 DEFAULT_KEYPOINT_SIGMA = 0.05  # per keypoint; COCO's 17 person sigmas do not apply to objects
 ADD_THRESHOLDS = [round(0.01 * k, 2) for k in range(1, 21)]  # fractions of the object diameter
@@ -71,6 +72,17 @@ def add_scores(points: np.ndarray, R_gt, t_gt, R_pred, t_pred) -> tuple[float, f
     add = float(np.linalg.norm(gt - pred, axis=1).mean())
     add_s = float(cKDTree(pred).query(gt)[0].mean())
     return add, add_s
+
+
+def model_points(dataset: DatasetReader) -> dict[int, np.ndarray]:
+    """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
+    images = {im["id"]: im for im in dataset.images}
+    objects = {scene_id: dataset.objects(scene_id) for scene_id in dataset.scene_ids()}
+    points = {}
+    for ann in dataset.annotations:
+        obj = objects[images[ann["image_id"]]["scene_id"]][ann["instance_id"]]
+        points[ann["id"]] = np.asarray(dataset.library.geometry(obj["template"], obj["dimensions"]).mesh.vertices)
+    return points
 
 
 def pose_accuracy(dataset: dict, predictions: list, model_points: dict[int, np.ndarray]) -> dict:

@@ -22,25 +22,25 @@ Units follow BOP: millimetres for translations and models, depth PNGs in units o
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+import trimesh
 from pycocotools import mask as mask_utils
 from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
-from generator.library import object_geometry
-from generator.geometry.raster import rasterize_depth
-from generator.datasets import record_files
-from generator.library import resolve
-from generator.geometry.meshes import appearance
-from generator.library.templates import ObjectTemplate
-from generator.io import atomic, dataset_files
-from generator.io.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
 from generator.errors import DatasetError
-from generator.io.jsonfile import read_json
-from generator.reader import load_dataset_config
+from generator.exports.common import depth_note, export_into_new_dir
+from generator.geometry.meshes import appearance
+from generator.geometry.raster import rasterize_depth
+from generator.io import atomic
+from generator.io.images import encode_png, read_depth_exr, read_rgb_png, write_rgb_png
+from generator.library import object_geometry
+from generator.library.templates import ObjectTemplate
+from generator.reader import DatasetReader, ImageCamera
 
 DEPTH_SCALE_MM = 0.1  # uint16 depth in 0.1 mm: up to 6.5 m
 SPLIT = "train_pbr"
@@ -173,10 +173,6 @@ def _uncompressed_rle(mask: np.ndarray) -> dict:
     return {"counts": counts, "size": [int(mask.shape[0]), int(mask.shape[1])]}
 
 
-DEPTH_SOURCES = ("ground_truth", "sensor")
-DEPTH_NOTE = {"ground_truth": "ground truth: the renderer's planar z",
-              "sensor": "binsynth's simulated depth camera (sensor.depth.model {model}), 0 = no return"}
-
 DATASET_INFO = {
     "name": "binsynth",
     "split": SPLIT,
@@ -192,149 +188,161 @@ DATASET_INFO = {
 }
 
 
-def depth_files(root: Path, coco: dict, source: str) -> dict[int, Path]:
-    """Image id -> the depth EXR an export writes: the render's ground truth or, for ``sensor``, the
-    simulated sensor's (``sensor_depth_file``, metres, 0 = no return); refuses a dataset without it."""
-    if source not in DEPTH_SOURCES:
-        raise DatasetError(f"depth must be one of {', '.join(DEPTH_SOURCES)}, not {source!r}")
-    key = "depth_file" if source == "ground_truth" else "sensor_depth_file"
-    lacking = [im["id"] for im in coco["images"] if not im.get(key)]
-    if source == "sensor" and lacking:
-        raise DatasetError(f"{root}: no sensor depth (image {lacking[0]} has no sensor_depth_file; "
-                           "generate with sensor.depth.model set)")
-    return {im["id"]: dataset_files.dataset_file(root, im[key]) for im in coco["images"]}
-
-
-def depth_note(config, source: str) -> str:
-    return DEPTH_NOTE[source].format(model=config.sensor.depth.model)
-
-
-def export_into_new_dir(root: Path, out: Path, depth: str, write) -> dict:
-    """Both exports: ``write(root, staging, coco, depth files, depth)`` fills a staging folder that
-    becomes the new directory ``out`` only when complete; returns its counts."""
-    coco = read_json(root / dataset_files.ANNOTATIONS)
-    depths = depth_files(root, coco, depth)
-    with dataset_files.new_output_dir(out) as staging:
-        return write(root, staging, coco, depths, depth)
-
 
 def export_bop(root: Path, out: Path, depth: str = "ground_truth") -> dict:
     """Write the BOP layout of the dataset at ``root`` into the new directory ``out`` (it appears
-    only when complete), its depth PNGs from ``depth`` (see ``depth_files``); returns counts."""
+    only when complete), its depth PNGs from ``depth`` (see ``common.depth_files``); returns counts."""
     return export_into_new_dir(root, out, depth, _write_bop)
 
 
-def _write_bop(root: Path, out: Path, coco: dict, depths: dict[int, Path], source: str) -> dict:
-    config = load_dataset_config(root)
-    library = resolve(config, str(root / dataset_files.CONFIG))
-    categories = {c["id"]: c for c in coco["categories"]}
-    by_image: dict[int, list] = {}
-    for ann in coco["annotations"]:
-        by_image.setdefault(ann["image_id"], []).append(ann)
-    (out / "models").mkdir(parents=True, exist_ok=True)
-    models_info, camera = {}, {}
-    scenes = sorted({im["scene_id"] for im in coco["images"]})
-    for scene_id in scenes:
-        record = dataset_files.read_scene_record(root, scene_id)
-        recipe_objects = {o["instance_id"]: o for o in record["recipe"]["objects"]}
-        poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
-        meshes, obj_ids, shifts = {}, {}, {}
-        for instance_id in poses:
-            obj = recipe_objects[instance_id]
-            template = library.template(obj["template"])
-            mesh = library.mesh(obj["template"], obj["dimensions"])
-            meshes[instance_id] = mesh
-            shifts[instance_id] = np.eye(4)
-            shifts[instance_id][:3, 3] = bbox_centre(mesh)  # model frame -> binsynth object frame
-            obj_id = obj_ids[instance_id] = bop_object_id(template, obj["category_id"], scene_id, instance_id)
-            if str(obj_id) in models_info:
-                continue
-            # a class model serves every instance: its colour is the class's first palette colour
-            color = obj["material"]["base_color"] if obj_id >= PER_INSTANCE_BASE else template.material.palette[0]
-            ply, vertices, texture = _model(library.render_mesh(obj["template"], obj["dimensions"]),
-                                            bbox_centre(mesh), color, f"obj_{obj_id:06d}.png")
-            atomic.write_bytes(out / "models" / f"obj_{obj_id:06d}.ply", ply)
-            if texture is not None:
-                write_rgb_png(out / "models" / f"obj_{obj_id:06d}.png", texture)
-            lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-            centre_mm = bbox_centre(mesh) * 1000.0
-            models_info[str(obj_id)] = {
-                "diameter": diameter(vertices),
-                "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
-                "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2]),
-                "binsynth_category": categories[obj["category_id"]]["name"],
-                "binsynth_centre_of_mass": np.round(-centre_mm, 6).tolist(),
-                **_symmetries(template, centre_mm),
-            }
+@dataclass(frozen=True)
+class _SceneObject:
+    """An object of a scene as BOP sees it: its model id, its mesh in binsynth's object frame, and
+    the model frame in that frame (shifted to the bounding-box centre)."""
 
-        scene_dir = out / SPLIT / f"{scene_id:06d}"
-        for sub in ("rgb", "depth", "mask", "mask_visib"):
-            (scene_dir / sub).mkdir(parents=True, exist_ok=True)
-        scene_camera, scene_gt, scene_gt_info = {}, {}, {}
-        scene_coco = {"info": {"description": f"binsynth_{SPLIT}", "version": "0.1.0"}, "licenses": [],
-                      "categories": [], "images": [], "annotations": []}
-        for image in [im for im in coco["images"] if im["scene_id"] == scene_id]:
-            view = str(image["view_id"])
-            K = np.array(image["camera"]["K"])
-            T = np.array(image["camera"]["T_cam_from_world"])
-            w, h = image["width"], image["height"]
-            camera = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
-                      "width": w, "height": h, "depth_scale": DEPTH_SCALE_MM}
-            scene_camera[view] = {"cam_K": K.reshape(-1).tolist(), "cam_R_w2c": T[:3, :3].reshape(-1).tolist(),
-                                  "cam_t_w2c": (T[:3, 3] * 1000.0).tolist(), "depth_scale": DEPTH_SCALE_MM}
-            stem = f"{image['view_id']:06d}"
-            rgb_file, _, _ = record_files(root, image)
-            _jpg(scene_dir / "rgb" / f"{stem}.jpg", read_rgb_png(rgb_file))
-            scene_coco["images"].append({"id": image["view_id"], "file_name": f"rgb/{stem}.jpg", "width": w, "height": h})
-            depth = read_depth_exr(depths[image["id"]])
-            if depth.shape != (h, w):
-                raise DatasetError(f"{depths[image['id']]}: image size differs from its record ({w}x{h})")
-            _png(scene_dir / "depth" / f"{stem}.png",
-                 np.clip(np.round(depth * 1000.0 / DEPTH_SCALE_MM), 0, 65535).astype(np.uint16))
-            # enlarged canvas (3x) so px_count_all and bbox_obj include what the image border cuts off
-            K_big = K.copy()
-            K_big[0, 2] += w
-            K_big[1, 2] += h
-            gts, infos = [], []
-            for gt_id, ann in enumerate(sorted(by_image.get(image["id"], []), key=lambda a: a["id"])):
-                cam_from_object = T @ poses[ann["instance_id"]]
-                pose = cam_from_object @ shifts[ann["instance_id"]]  # the model frame's pose
-                mesh = meshes[ann["instance_id"]]
-                cam = mesh.vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
-                canvas = np.isfinite(rasterize_depth(cam, mesh.faces, K_big, 3 * w, 3 * h))
-                visible = mask_utils.decode(ann["segmentation"]).astype(bool)
-                amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
-                canvas[h:2 * h, w:2 * w] |= amodal  # the amodal mask also holds V's rare off-centre pixels
-                obj_id = obj_ids[ann["instance_id"]]
-                gts.append({"obj_id": obj_id,
-                            "cam_R_m2c": pose[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (pose[:3, 3] * 1000).tolist()})
-                count_all = int(canvas.sum())
-                seen = bool(visible.any())  # the toolkit gives both boxes only to objects with a visible pixel
-                info = {
-                    "bbox_obj": _bbox(canvas, w, h) if seen else EMPTY_BBOX,
-                    "bbox_visib": _bbox(visible) if seen else EMPTY_BBOX,
-                    "px_count_all": count_all, "px_count_valid": int((amodal & (depth > 0)).sum()),
-                    "px_count_visib": int(visible.sum()),
-                    "visib_fract": float(visible.sum() / count_all) if count_all else 0.0,
-                }
-                infos.append(info)
-                _png(scene_dir / "mask" / f"{stem}_{gt_id:06d}.png", amodal.astype(np.uint8) * 255)
-                _png(scene_dir / "mask_visib" / f"{stem}_{gt_id:06d}.png", visible.astype(np.uint8) * 255)
-                if seen and amodal.any():
-                    scene_coco["annotations"].append({
-                        "id": len(scene_coco["annotations"]) + 1, "image_id": image["view_id"], "category_id": obj_id,
-                        "iscrowd": 0, "area": int(visible.sum()), "bbox": _coco_bbox(amodal),
-                        "segmentation": _uncompressed_rle(visible), "width": w, "height": h,
-                        "ignore": info["visib_fract"] < COCO_IGNORE_VISIB_FRACT})
-            scene_gt[view], scene_gt_info[view] = gts, infos
-        scene_coco["categories"] = [{"id": i, "name": str(i), "supercategory": "binsynth"}
-                                    for i in sorted(set(obj_ids.values()))]
-        atomic.write_json(scene_dir / "scene_camera.json", scene_camera)
-        atomic.write_json(scene_dir / "scene_gt.json", scene_gt)
-        atomic.write_json(scene_dir / "scene_gt_info.json", scene_gt_info)
-        atomic.write_json(scene_dir / "scene_gt_coco.json", scene_coco)
+    recipe: dict  # the object's entry in the scene's recipe
+    obj_id: int
+    mesh: trimesh.Trimesh
+    object_from_model: np.ndarray
+
+
+def _write_bop(dataset: DatasetReader, out: Path, depths: dict[int, Path], source: str) -> dict:
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    models_info = {}
+    for scene_id in dataset.scene_ids():
+        objects = _scene_objects(dataset, scene_id)
+        for obj in objects.values():
+            if str(obj.obj_id) not in models_info:  # a class model serves every instance of its class
+                models_info[str(obj.obj_id)] = _write_model(dataset, obj, out / "models")
+        _write_scene(dataset, scene_id, out / SPLIT / f"{scene_id:06d}", depths, objects)
+    views = [image for scene_id in dataset.scene_ids() for image in dataset.scene_images(scene_id)]
     atomic.write_json(out / "models" / "models_info.json", models_info)
-    atomic.write_json(out / "camera.json", camera)  # BOP keeps one camera; per-image K is in scene_camera
+    # BOP keeps one camera (here the last view's); per-image K is in scene_camera
+    atomic.write_json(out / "camera.json", _camera(dataset.camera(views[-1])) if views else {})
     atomic.write_json(out / "dataset_info.json", {**DATASET_INFO, "depth_source": source,
-                                                  "depth_source_note": depth_note(config, source)})
-    return {"scenes": len(scenes), "images": len(coco["images"]), "models": len(models_info)}
+                                                  "depth_source_note": depth_note(dataset.config, source)})
+    return {"scenes": len(dataset.scene_ids()), "images": len(dataset.images), "models": len(models_info)}
+
+
+def _scene_objects(dataset: DatasetReader, scene_id: int) -> dict[int, _SceneObject]:
+    objects = {}
+    for (instance_id, obj), mesh in zip(dataset.objects(scene_id).items(), dataset.object_meshes(scene_id).values()):
+        object_from_model = np.eye(4)
+        object_from_model[:3, 3] = bbox_centre(mesh)
+        obj_id = bop_object_id(dataset.library.template(obj["template"]), obj["category_id"], scene_id, instance_id)
+        objects[instance_id] = _SceneObject(obj, obj_id, mesh, object_from_model)
+    return objects
+
+
+def _write_model(dataset: DatasetReader, placed: _SceneObject, models_dir: Path) -> dict:
+    """Write the object's model files (PLY, texture); returns its models_info entry."""
+    obj = placed.recipe
+    template = dataset.library.template(obj["template"])
+    obj_id, origin = placed.obj_id, bbox_centre(placed.mesh)
+    # a class model serves every instance: its colour is the class's first palette colour
+    color = obj["material"]["base_color"] if obj_id >= PER_INSTANCE_BASE else template.material.palette[0]
+    ply, vertices, texture = _model(dataset.library.render_mesh(obj["template"], obj["dimensions"]), origin, color,
+                                    f"obj_{obj_id:06d}.png")
+    atomic.write_bytes(models_dir / f"obj_{obj_id:06d}.ply", ply)
+    if texture is not None:
+        write_rgb_png(models_dir / f"obj_{obj_id:06d}.png", texture)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    centre_mm = origin * 1000.0
+    return {
+        "diameter": diameter(vertices),
+        "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
+        "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2]),
+        "binsynth_category": dataset.categories[obj["category_id"]]["name"],
+        "binsynth_centre_of_mass": np.round(-centre_mm, 6).tolist(),
+        **_symmetries(template, centre_mm),
+    }
+
+
+def _write_scene(dataset: DatasetReader, scene_id: int, scene_dir: Path, depths: dict[int, Path],
+                 objects: dict[int, _SceneObject]) -> None:
+    """One scene's images, masks and its four ground-truth files."""
+    for sub in ("rgb", "depth", "mask", "mask_visib"):
+        (scene_dir / sub).mkdir(parents=True, exist_ok=True)
+    scene_camera, scene_gt, scene_gt_info = {}, {}, {}
+    scene_coco = {"info": {"description": f"binsynth_{SPLIT}", "version": "0.1.0"}, "licenses": [],
+                  "categories": [], "images": [], "annotations": []}
+    poses = dataset.poses(scene_id)
+    for image in dataset.scene_images(scene_id):
+        view, camera = str(image["view_id"]), dataset.camera(image)
+        K, T = camera.K, camera.T_cam_from_world
+        scene_camera[view] = {"cam_K": K.reshape(-1).tolist(), "cam_R_w2c": T[:3, :3].reshape(-1).tolist(),
+                              "cam_t_w2c": (T[:3, 3] * 1000.0).tolist(), "depth_scale": DEPTH_SCALE_MM}
+        depth = _write_view_images(dataset, image, scene_dir, depths[image["id"]])
+        stem = f"{image['view_id']:06d}"
+        scene_coco["images"].append({"id": image["view_id"], "file_name": f"rgb/{stem}.jpg",
+                                     "width": camera.width, "height": camera.height})
+        scene_gt[view], scene_gt_info[view] = [], []
+        for gt_id, ann in enumerate(sorted(dataset.annotations_by_image.get(image["id"], []), key=lambda a: a["id"])):
+            visible = mask_utils.decode(ann["segmentation"]).astype(bool)
+            amodal = mask_utils.decode(ann["amodal_segmentation"]).astype(bool)
+            gt, info, coco_annotation = _ground_truth(camera, objects[ann["instance_id"]], poses[ann["instance_id"]],
+                                                      visible, amodal, depth)
+            _png(scene_dir / "mask" / f"{stem}_{gt_id:06d}.png", amodal.astype(np.uint8) * 255)
+            _png(scene_dir / "mask_visib" / f"{stem}_{gt_id:06d}.png", visible.astype(np.uint8) * 255)
+            scene_gt[view].append(gt)
+            scene_gt_info[view].append(info)
+            if coco_annotation is not None:
+                scene_coco["annotations"].append({"id": len(scene_coco["annotations"]) + 1, "image_id": image["view_id"],
+                                                  **coco_annotation})
+    scene_coco["categories"] = [{"id": i, "name": str(i), "supercategory": "binsynth"}
+                                for i in sorted({obj.obj_id for obj in objects.values()})]
+    atomic.write_json(scene_dir / "scene_camera.json", scene_camera)
+    atomic.write_json(scene_dir / "scene_gt.json", scene_gt)
+    atomic.write_json(scene_dir / "scene_gt_info.json", scene_gt_info)
+    atomic.write_json(scene_dir / "scene_gt_coco.json", scene_coco)
+
+
+def _camera(camera: ImageCamera) -> dict:
+    """BOP's camera.json entry."""
+    K = camera.K
+    return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+            "width": camera.width, "height": camera.height, "depth_scale": DEPTH_SCALE_MM}
+
+
+def _write_view_images(dataset: DatasetReader, image: dict, scene_dir: Path, depth_file: Path) -> np.ndarray:
+    """The view's JPG and depth PNG; returns its depth (metres)."""
+    w, h = image["width"], image["height"]
+    stem = f"{image['view_id']:06d}"
+    rgb_file, _, _ = dataset.image_files(image)
+    _jpg(scene_dir / "rgb" / f"{stem}.jpg", read_rgb_png(rgb_file))
+    depth = read_depth_exr(depth_file)
+    if depth.shape != (h, w):
+        raise DatasetError(f"{depth_file}: image size differs from its record ({w}x{h})")
+    _png(scene_dir / "depth" / f"{stem}.png", np.clip(np.round(depth * 1000.0 / DEPTH_SCALE_MM), 0, 65535).astype(np.uint16))
+    return depth
+
+
+def _ground_truth(camera: ImageCamera, obj: _SceneObject, T_world_from_object: np.ndarray, visible: np.ndarray,
+                  amodal: np.ndarray, depth: np.ndarray) -> tuple[dict, dict, dict | None]:
+    """One annotation's scene_gt and scene_gt_info entries and the fields of its scene_gt_coco
+    annotation (None when nothing of it is visible), from its visible and amodal masks."""
+    K, T, w, h = camera.K, camera.T_cam_from_world, camera.width, camera.height
+    cam_from_object = T @ T_world_from_object
+    pose = cam_from_object @ obj.object_from_model
+    # enlarged canvas (3x) so px_count_all and bbox_obj include what the image border cuts off
+    K_big = K.copy()
+    K_big[0, 2] += w
+    K_big[1, 2] += h
+    cam = obj.mesh.vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
+    canvas = np.isfinite(rasterize_depth(cam, obj.mesh.faces, K_big, 3 * w, 3 * h))
+    canvas[h:2 * h, w:2 * w] |= amodal  # the amodal mask also holds V's rare off-centre pixels
+    gt = {"obj_id": obj.obj_id, "cam_R_m2c": pose[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (pose[:3, 3] * 1000).tolist()}
+    count_all = int(canvas.sum())
+    seen = bool(visible.any())  # the toolkit gives both boxes only to objects with a visible pixel
+    info = {
+        "bbox_obj": _bbox(canvas, w, h) if seen else EMPTY_BBOX,
+        "bbox_visib": _bbox(visible) if seen else EMPTY_BBOX,
+        "px_count_all": count_all, "px_count_valid": int((amodal & (depth > 0)).sum()),
+        "px_count_visib": int(visible.sum()),
+        "visib_fract": float(visible.sum() / count_all) if count_all else 0.0,
+    }
+    if not (seen and amodal.any()):
+        return gt, info, None
+    return gt, info, {"category_id": obj.obj_id, "iscrowd": 0, "area": int(visible.sum()),
+                      "bbox": _coco_bbox(amodal), "segmentation": _uncompressed_rle(visible), "width": w, "height": h,
+                      "ignore": info["visib_fract"] < COCO_IGNORE_VISIB_FRACT}

@@ -33,21 +33,20 @@ from __future__ import annotations
 
 import io
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
+import trimesh
 from pycocotools import mask as mask_utils
 
-from generator.datasets import record_files
-from generator.geometry.raster import rasterize_depth
-from generator.library import resolve
-from generator.io import atomic, dataset_files
-from generator.exports.bop import depth_note, export_into_new_dir
-from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png, write_rgb_png
 from generator.errors import DatasetError
-from generator.io.jsonfile import read_json
-from generator.reader import load_dataset_config
+from generator.exports.common import depth_note, export_into_new_dir
+from generator.geometry.raster import rasterize_depth
+from generator.io import atomic
+from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png, write_rgb_png
+from generator.reader import DatasetReader, ImageCamera
 
 CM_PER_M = 100.0
 EXPORT_RECORD = "export_info.json"
@@ -153,99 +152,122 @@ def _cm_pose(T: np.ndarray) -> np.ndarray:
 
 def export_metagraspnet(root: Path, out: Path, depth: str = "ground_truth") -> dict:
     """Write the MetaGraspNet layout of the dataset at ``root`` into the new directory ``out`` (it
-    appears only when complete), the npz ``depth`` from ``depth`` (see ``bop.depth_files``); returns
-    counts."""
+    appears only when complete), the npz ``depth`` from ``depth`` (see ``common.depth_files``);
+    returns counts."""
     return export_into_new_dir(root, out, depth, _write)
 
 
-def _write(root: Path, out: Path, coco: dict, depths: dict[int, Path], source: str) -> dict:
-    config = load_dataset_config(root)
-    library = resolve(config, str(root / dataset_files.CONFIG))
-    by_image: dict[int, list] = {}
-    for ann in coco["annotations"]:
-        by_image.setdefault(ann["image_id"], []).append(ann)
-    scenes = sorted({im["scene_id"] for im in coco["images"]})
-    for scene_id in scenes:
-        record = dataset_files.read_scene_record(root, scene_id)
-        recipe = {o["instance_id"]: o for o in record["recipe"]["objects"]}
-        poses = {o["instance_id"]: np.array(o["T_world_from_object"]) for o in record["objects"]}
-        ids = sorted(poses)
-        size = max(ids, default=0)
-        meshes = {i: library.mesh(recipe[i]["template"], recipe[i]["dimensions"]) for i in ids}
-        keypoints = {i: library.keypoints(recipe[i]["template"], recipe[i]["dimensions"])[1] for i in ids}
-        grasps = read_json(dataset_files.dataset_file(root, record["grasps"]["file"])) if record.get("grasps") else None
-        scene_dir = out / scene_dir_name(scene_id)
-        scene_dir.mkdir()
-        for image in [im for im in coco["images"] if im["scene_id"] == scene_id]:
-            view = image["view_id"]
-            K = np.array(image["camera"]["K"])
-            T = np.array(image["camera"]["T_cam_from_world"])
-            w, h = image["width"], image["height"]
-            rgb_file, _, instance_file = record_files(root, image)
-            write_rgb_png(scene_dir / f"{view}_rgb.png", read_rgb_png(rgb_file))
-            depth = read_depth_exr(depths[image["id"]])
-            instances = read_instance_png(instance_file).astype(np.uint16)
-            for path, shape in ((instance_file, instances.shape), (depths[image["id"]], depth.shape)):
-                if shape != (h, w):
-                    raise DatasetError(f"{path}: image size differs from its record ({w}x{h})")
-            order = read_json(dataset_files.dataset_file(root, dataset_files.view_files(scene_id, view)["order"]))["objects"]
-            anns = {a["instance_id"]: a for a in by_image.get(image["id"], [])}
-
-            category = np.zeros(size + 1, np.uint16)
-            rate = np.zeros(size + 1, np.float32)
-            for i in ids:
-                category[i] = recipe[i]["category_id"]
-            for obj in order:
-                rate[obj["id"]] = obj["occlusion"]
-            amodal = np.zeros((size, h, w), np.uint8)
-            for i in ids:
-                if i in anns:
-                    amodal[i - 1] = mask_utils.decode(anns[i]["amodal_segmentation"])
-                else:  # not annotated here: the object alone, rasterised, plus what the render gave it
-                    cam_from_object = T @ poses[i]
-                    cam = meshes[i].vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
-                    amodal[i - 1] = np.isfinite(rasterize_depth(cam, meshes[i].faces, K, w, h)) | (instances == i)
-            _npz(scene_dir / f"{view}.npz", {
-                "depth": np.where(depth > 0, depth * CM_PER_M, np.nan).astype(np.float32),
-                "instances_objects": instances,
-                "instances_semantic": category[instances],
-                "occlusion": rate[instances],
-                "occlusion_objects": amodal,
-            })
-            atomic.write_json(scene_dir / f"{view}_order.json", order_record(order))
-            atomic.write_text(scene_dir / f"{view}_order.csv", relation_csv(order, size))
-            atomic.write_json(scene_dir / f"{view}_camera_params.json", {
-                "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
-                "width": w, "height": h})
-
-            cam_poses = {i: _cm_pose(T @ poses[i]) for i in ids}
-            com = np.array([[0.0, *cam_poses[i][:3, 3]] for i in ids]).reshape(-1, 4)
-            seen, hidden = [], []  # (object id, [index, x, y, z]) for keypoints shown / not shown
-            for i in sorted(anns):
-                points = keypoints[i] @ cam_poses[i][:3, :3].T * CM_PER_M + cam_poses[i][:3, 3]
-                flags = anns[i]["keypoints"][2::3]
-                for k, (point, flag) in enumerate(zip(points, flags)):
-                    (seen if flag == 2 else hidden).append((i, [float(k), *point]))
-            _hdf5(scene_dir / f"{view}_scene.hdf5", {
-                "camera/poses_relative_to_world": _cm_pose(np.linalg.inv(T)),
-                "objects/object_id": np.array(ids, np.int64),
-                "objects/categories": category[ids].astype(np.int64),
-                "objects/poses_relative_to_camera": np.array([cam_poses[i] for i in ids]).reshape(-1, 4, 4),
-                "keypts/com/keypts_relative_to_camera": com,
-                "keypts/com/object_id": np.array(ids, np.int64),
-                "keypts/byhand/keypts_relative_to_camera": np.array([p for _, p in seen]).reshape(-1, 4),
-                "keypts/byhand/object_id": np.array([i for i, _ in seen], np.int64),
-                "keypts/byhand/occluded_keypts_relative_to_camera": np.array([p for _, p in hidden]).reshape(-1, 4),
-                "keypts/byhand/occluded_object_id": np.array([i for i, _ in hidden], np.int64),
-                **(grasp_datasets(grasps, T) if grasps else {}),
-            })
-    images = []
-    for image in coco["images"]:
-        moved = {k: v for k, v in image.items() if k not in ("depth_file", "instance_file", "sensor_depth_file")}
-        moved["file_name"] = f"{scene_dir_name(image['scene_id'])}/{image['view_id']}_rgb.png"
-        images.append(moved)
-    atomic.write_json(out / "annotations.json", {**coco, "images": images})
+def _write(dataset: DatasetReader, out: Path, depths: dict[int, Path], source: str) -> dict:
+    for scene_id in dataset.scene_ids():
+        _write_scene(dataset, scene_id, out / scene_dir_name(scene_id), depths)
+    atomic.write_json(out / "annotations.json", {**dataset.coco, "images": [_moved_image(im) for im in dataset.images]})
     atomic.write_json(out / EXPORT_RECORD, {
-        "format": "MetaGraspNet", "depth_source": source, "depth_source_note": depth_note(config, source),
+        "format": "MetaGraspNet", "depth_source": source, "depth_source_note": depth_note(dataset.config, source),
         "units": {"depth": "cm, planar z, NaN = no hit", "lengths": "cm"}})
-    return {"scenes": len(scenes), "images": len(coco["images"])}
+    return {"scenes": len(dataset.scene_ids()), "images": len(dataset.images)}
+
+
+def _moved_image(image: dict) -> dict:
+    """An image record as the export's annotations.json holds it: its RGB file the exported one."""
+    moved = {k: v for k, v in image.items() if k not in ("depth_file", "instance_file", "sensor_depth_file")}
+    moved["file_name"] = f"{scene_dir_name(image['scene_id'])}/{image['view_id']}_rgb.png"
+    return moved
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """What every view of a scene draws on: its kept objects (ids sorted), their category ids,
+    poses, meshes and keypoints (object frame), and its grasp file (None without grasp labels)."""
+
+    ids: list[int]
+    categories: np.ndarray  # object id -> category id, 0 for none
+    poses: dict[int, np.ndarray]
+    meshes: dict[int, trimesh.Trimesh]
+    keypoints: dict[int, np.ndarray]
+    grasps: dict | None
+
+
+def _scene(dataset: DatasetReader, scene_id: int) -> _Scene:
+    objects, poses = dataset.objects(scene_id), dataset.poses(scene_id)
+    ids = sorted(poses)
+    meshes = dataset.object_meshes(scene_id)
+    categories = np.zeros(max(ids, default=0) + 1, np.uint16)
+    for i in ids:
+        categories[i] = objects[i]["category_id"]
+    keypoints = {i: dataset.library.keypoints(objects[i]["template"], objects[i]["dimensions"])[1] for i in ids}
+    return _Scene(ids, categories, poses, {i: meshes[i] for i in ids}, keypoints, dataset.scene_grasps(scene_id))
+
+
+def _write_scene(dataset: DatasetReader, scene_id: int, scene_dir: Path, depths: dict[int, Path]) -> None:
+    scene = _scene(dataset, scene_id)
+    scene_dir.mkdir()
+    for image in dataset.scene_images(scene_id):
+        view, camera = image["view_id"], dataset.camera(image)
+        rgb_file, _, instance_file = dataset.image_files(image)
+        write_rgb_png(scene_dir / f"{view}_rgb.png", read_rgb_png(rgb_file))
+        depth = read_depth_exr(depths[image["id"]])
+        instances = read_instance_png(instance_file).astype(np.uint16)
+        for path, shape in ((instance_file, instances.shape), (depths[image["id"]], depth.shape)):
+            if shape != (camera.height, camera.width):
+                raise DatasetError(f"{path}: image size differs from its record ({camera.width}x{camera.height})")
+        order = dataset.order_objects(image)
+        annotations = {a["instance_id"]: a for a in dataset.annotations_by_image.get(image["id"], [])}
+        _npz(scene_dir / f"{view}.npz", _view_arrays(scene, camera, depth, instances, order, annotations))
+        size = len(scene.categories) - 1
+        atomic.write_json(scene_dir / f"{view}_order.json", order_record(order))
+        atomic.write_text(scene_dir / f"{view}_order.csv", relation_csv(order, size))
+        K = camera.K
+        atomic.write_json(scene_dir / f"{view}_camera_params.json", {
+            "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+            "width": camera.width, "height": camera.height})
+        _hdf5(scene_dir / f"{view}_scene.hdf5", _view_datasets(scene, camera, annotations))
+
+
+def _view_arrays(scene: _Scene, camera: ImageCamera, depth: np.ndarray, instances: np.ndarray, order: list[dict],
+                 annotations: dict[int, dict]) -> dict[str, np.ndarray]:
+    """The view's npz arrays."""
+    K, T, w, h = camera.K, camera.T_cam_from_world, camera.width, camera.height
+    rate = np.zeros(len(scene.categories), np.float32)
+    for obj in order:
+        rate[obj["id"]] = obj["occlusion"]
+    amodal = np.zeros((len(scene.categories) - 1, h, w), np.uint8)
+    for i in scene.ids:
+        if i in annotations:
+            amodal[i - 1] = mask_utils.decode(annotations[i]["amodal_segmentation"])
+        else:  # not annotated here: the object alone, rasterised, plus what the render gave it
+            cam_from_object = T @ scene.poses[i]
+            cam = scene.meshes[i].vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
+            amodal[i - 1] = np.isfinite(rasterize_depth(cam, scene.meshes[i].faces, K, w, h)) | (instances == i)
+    return {
+        "depth": np.where(depth > 0, depth * CM_PER_M, np.nan).astype(np.float32),
+        "instances_objects": instances,
+        "instances_semantic": scene.categories[instances],
+        "occlusion": rate[instances],
+        "occlusion_objects": amodal,
+    }
+
+
+def _view_datasets(scene: _Scene, camera: ImageCamera, annotations: dict[int, dict]) -> dict[str, np.ndarray]:
+    """The view's hdf5 datasets: camera and object poses, keypoints, grasps."""
+    T, ids = camera.T_cam_from_world, scene.ids
+    cam_poses = {i: _cm_pose(T @ scene.poses[i]) for i in ids}
+    com = np.array([[0.0, *cam_poses[i][:3, 3]] for i in ids]).reshape(-1, 4)
+    seen, hidden = [], []  # (object id, [index, x, y, z]) for keypoints shown / not shown
+    for i in sorted(annotations):
+        points = scene.keypoints[i] @ cam_poses[i][:3, :3].T * CM_PER_M + cam_poses[i][:3, 3]
+        flags = annotations[i]["keypoints"][2::3]
+        for k, (point, flag) in enumerate(zip(points, flags)):
+            (seen if flag == 2 else hidden).append((i, [float(k), *point]))
+    return {
+        "camera/poses_relative_to_world": _cm_pose(np.linalg.inv(T)),
+        "objects/object_id": np.array(ids, np.int64),
+        "objects/categories": scene.categories[ids].astype(np.int64),
+        "objects/poses_relative_to_camera": np.array([cam_poses[i] for i in ids]).reshape(-1, 4, 4),
+        "keypts/com/keypts_relative_to_camera": com,
+        "keypts/com/object_id": np.array(ids, np.int64),
+        "keypts/byhand/keypts_relative_to_camera": np.array([p for _, p in seen]).reshape(-1, 4),
+        "keypts/byhand/object_id": np.array([i for i, _ in seen], np.int64),
+        "keypts/byhand/occluded_keypts_relative_to_camera": np.array([p for _, p in hidden]).reshape(-1, 4),
+        "keypts/byhand/occluded_object_id": np.array([i for i, _ in hidden], np.int64),
+        **(grasp_datasets(scene.grasps, T) if scene.grasps else {}),
+    }

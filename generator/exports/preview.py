@@ -12,6 +12,7 @@ from pycocotools import mask as mask_utils
 from generator.geometry.camera import project_camera
 from generator.io import dataset_files
 from generator.io.images import read_rgb_png, write_rgb_png
+from generator.reader import DatasetReader
 
 CONTACT_SHEET = "contact_sheet.png"
 
@@ -110,24 +111,23 @@ def contact_sheet(tiles: list[np.ndarray]) -> np.ndarray:
     return np.vstack(rows)
 
 
-def write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int = 24,
-                   superquadrics: bool = False) -> list[Path]:
-    """Overlay per view into ``out_dir`` plus ``contact_sheet.png``; returns the written paths.
-    The folder appears (or replaces an earlier preview folder) only when every file is written."""
+def write_previews(dataset: DatasetReader, out_dir: Path, images: list[dict] | None = None,
+                   max_sheet_views: int = 24, superquadrics: bool = False) -> list[Path]:
+    """Overlay per view (of ``images``, default every image) into ``out_dir`` plus
+    ``contact_sheet.png``; returns the written paths. The folder appears (or replaces an earlier
+    preview folder) only when every file is written."""
     with dataset_files.new_output_dir(out_dir, replaces=CONTACT_SHEET) as staging:
-        written = _write_previews(dataset_dir, coco, staging, max_sheet_views, superquadrics)
+        written = _write_previews(dataset, dataset.images if images is None else images, staging, max_sheet_views,
+                                  superquadrics)
     return [out_dir / path.name for path in written]
 
 
-def _write_previews(dataset_dir: Path, coco: dict, out_dir: Path, max_sheet_views: int,
+def _write_previews(dataset: DatasetReader, images: list[dict], out_dir: Path, max_sheet_views: int,
                     superquadrics: bool) -> list[Path]:
-    by_image: dict[int, list] = {}
-    for ann in coco["annotations"]:
-        by_image.setdefault(ann["image_id"], []).append(ann)
     written, tiles = [], []
-    for image in coco["images"]:
-        picture = overlay(read_rgb_png(dataset_files.dataset_file(dataset_dir, image["file_name"])), image,
-                          by_image.get(image["id"], []), superquadrics)
+    for image in images:
+        rgb_file, _, _ = dataset.image_files(image)
+        picture = overlay(read_rgb_png(rgb_file), image, dataset.annotations_by_image.get(image["id"], []), superquadrics)
         path = out_dir / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png"
         write_rgb_png(path, picture)
         written.append(path)

@@ -15,7 +15,6 @@ on no object count as failures ("background"). Empty subsets are -1, as in ``eva
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 from pycocotools import mask as mask_utils
@@ -23,8 +22,8 @@ from pycocotools import mask as mask_utils
 from generator.evaluate.metrics import ABSENT, EvaluationError
 from generator.grasps.labelling import KINDS, view_file
 from generator.grasps.views import rectangle_corners
-from generator.io import dataset_files
 from generator.io.jsonfile import read_json
+from generator.reader import DatasetReader
 
 IOU_MIN = 0.25
 ANGLE_MAX_DEG = 30.0
@@ -114,27 +113,24 @@ def _check(prediction, images: dict) -> None:
         raise EvaluationError(f"prediction for image {prediction['image_id']}: score must be a number")
 
 
-def evaluate_grasps(dataset_dir: Path, coco: dict, predictions: list, tau: float, radius: float) -> dict:
+def evaluate_grasps(dataset: DatasetReader, predictions: list, tau: float, radius: float) -> dict:
     """Success rates per grasp type (see the module docstring); ``radius``: the cup radius (m)."""
     if not isinstance(predictions, list):
         raise EvaluationError("predictions must be a JSON list")
-    images = {im["id"]: im for im in coco["images"]}
+    images = {im["id"]: im for im in dataset.images}
     for p in predictions:
         _check(p, images)
-    by_image: dict[int, list] = {}
-    for ann in coco["annotations"]:
-        by_image.setdefault(ann["image_id"], []).append(ann)
     truth, masks = {}, {}
     for image_id in sorted({p["image_id"] for p in predictions}):
         image = images[image_id]
-        path = dataset_files.dataset_file(dataset_dir, str(Path(image["file_name"]).parent / view_file(image["view_id"])))
+        path = dataset.scene_file(image["scene_id"], view_file(image["view_id"]))
         if not path.is_file():
             raise EvaluationError(f"{path}: no grasp labels for image {image_id} (generate with grasps.enabled)")
         record = read_json(path)
         truth[image_id] = {kind: [g for obj in record["objects"] for g in obj[kind] if g["score"] >= tau]
                            for kind in KINDS}
         masks[image_id] = [(ann["layer"], mask_utils.decode(ann["segmentation"]).astype(bool))
-                           for ann in by_image.get(image_id, [])]
+                           for ann in dataset.annotations_by_image.get(image_id, [])]
     result = {"tau": tau, "cup_radius_m": radius}
     for kind in KINDS:
         mine = [p for p in predictions if p["type"] == kind]

@@ -32,7 +32,11 @@ def dataset_file(root: Path, relative) -> Path:
     if not isinstance(relative, str) or not relative or Path(relative).is_absolute():
         raise DatasetError(f"{root}: a record names the file {relative!r}, which is not a path inside the dataset")
     path = root / relative
-    if not path.resolve().is_relative_to(root.resolve()):
+    try:  # every link on the way is followed: one that leads out of the dataset is refused too
+        inside = path.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError):  # a link loop (RuntimeError before Python 3.13)
+        raise DatasetError(f"{root}: a record names the file {relative!r}, a link that leads nowhere") from None
+    if not inside:
         raise DatasetError(f"{root}: a record names the file {relative!r}, which lies outside the dataset")
     return path
 
