@@ -14,6 +14,7 @@ from generator.library import resolve
 from generator.backend import SceneError
 from generator.errors import DatasetError, OutputError
 from generator.io.dataset_files import Shard
+from generator.reader import DatasetReader
 
 
 # commands that read datasets or predictions given to them (they may be damaged or hand-edited)
@@ -143,7 +144,6 @@ def _evaluate_poses(args) -> int:
     from generator.evaluate.metrics import EvaluationError
     from generator.evaluate.poses import model_points, pose_accuracy
     from generator.io import atomic
-    from generator.reader import DatasetReader
 
     dataset = DatasetReader(args.dataset)
     gt = _read_dataset(dataset)
@@ -174,7 +174,6 @@ def _evaluate_grasps(args) -> int:
     from generator.evaluate.metrics import EvaluationError
     from generator.grasps.evaluate import evaluate_grasps, format_grasp_table
     from generator.io import atomic
-    from generator.reader import DatasetReader
 
     dataset = DatasetReader(args.dataset)
     _read_dataset(dataset)
@@ -292,7 +291,7 @@ def _validate(args) -> int:
     return 0
 
 
-def _read_dataset(dataset) -> dict:
+def _read_dataset(dataset: DatasetReader) -> dict:
     """The dataset's annotations.json, read before any other of its files."""
     try:
         return dataset.coco
@@ -320,7 +319,6 @@ def _read_yaml(path: Path, what: str):
 
 def _preview(args) -> int:
     from generator.exports.preview import write_previews
-    from generator.reader import DatasetReader
 
     dataset = DatasetReader(args.dataset)
     _read_dataset(dataset)

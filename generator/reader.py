@@ -8,17 +8,12 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
+from generator.config import load_config
 from generator.io import dataset_files
 from generator.io.jsonfile import read_json
-
-
-def load_dataset_config(root: Path):
-    """The dataset's saved config (tools that rebuild meshes from the recipes, such as the BOP
-    export and ADD, resolve it to its library)."""
-    from generator.config import load_config
-
-    return load_config(Path(root) / dataset_files.CONFIG)
+from generator.library import resolve
 
 
 def placements(record: dict) -> list[tuple[str, dict, np.ndarray]]:
@@ -68,12 +63,11 @@ class DatasetReader:
 
     @cached_property
     def config(self):
-        return load_dataset_config(self.root)
+        """The saved config: tools that rebuild meshes from the recipes resolve it to its library."""
+        return load_config(self.root / dataset_files.CONFIG)
 
     @cached_property
     def library(self):
-        from generator.library import resolve
-
         return resolve(self.config, str(self.root / dataset_files.CONFIG))
 
     @cached_property
@@ -131,7 +125,7 @@ class DatasetReader:
         """Instance id -> T_world_from_object of each object kept in the bin."""
         return {o["instance_id"]: np.array(o["T_world_from_object"]) for o in self.scene(scene_id)["objects"]}
 
-    def object_meshes(self, scene_id: int) -> dict[int, object]:
+    def object_meshes(self, scene_id: int) -> dict[int, trimesh.Trimesh]:
         """Instance id -> the object's mesh in its own frame (a copy)."""
         return {i: self.library.mesh(o["template"], o["dimensions"]) for i, o in self.objects(scene_id).items()}
 
@@ -147,7 +141,7 @@ class DatasetReader:
     # --- per image ------------------------------------------------------------------------------
 
     @staticmethod
-    def camera(image: dict) -> "ImageCamera":
+    def camera(image: dict) -> ImageCamera:
         camera = image["camera"]
         return ImageCamera(np.array(camera["K"]), np.array(camera["T_cam_from_world"]), image["width"], image["height"])
 

@@ -200,6 +200,7 @@ def _scene(dataset: DatasetReader, scene_id: int) -> _Scene:
 
 def _write_scene(dataset: DatasetReader, scene_id: int, scene_dir: Path, depths: dict[int, Path]) -> None:
     scene = _scene(dataset, scene_id)
+    size = len(scene.categories) - 1  # the largest object id
     scene_dir.mkdir()
     for image in dataset.scene_images(scene_id):
         view, camera = image["view_id"], dataset.camera(image)
@@ -213,7 +214,6 @@ def _write_scene(dataset: DatasetReader, scene_id: int, scene_dir: Path, depths:
         order = dataset.order_objects(image)
         annotations = {a["instance_id"]: a for a in dataset.annotations_by_image.get(image["id"], [])}
         _npz(scene_dir / f"{view}.npz", _view_arrays(scene, camera, depth, instances, order, annotations))
-        size = len(scene.categories) - 1
         atomic.write_json(scene_dir / f"{view}_order.json", order_record(order))
         atomic.write_text(scene_dir / f"{view}_order.csv", relation_csv(order, size))
         K = camera.K
@@ -230,7 +230,7 @@ def _view_arrays(scene: _Scene, camera: ImageCamera, depth: np.ndarray, instance
     rate = np.zeros(len(scene.categories), np.float32)
     for obj in order:
         rate[obj["id"]] = obj["occlusion"]
-    amodal = np.zeros((len(scene.categories) - 1, h, w), np.uint8)
+    amodal = np.zeros((len(scene.categories) - 1, h, w), np.uint8)  # slice k: object id k + 1
     for i in scene.ids:
         if i in annotations:
             amodal[i - 1] = mask_utils.decode(annotations[i]["amodal_segmentation"])

@@ -58,7 +58,7 @@ percentage per object, arrows from occluder to occluded.</p>
 <img src="previews/contact_sheet.png" alt="contact sheet" style="max-width:100%">
 </body></html>
 """)
-PREVIEW_VIEWS = 12
+PREVIEW_VIEWS = 12  # the first views, drawn with their labels on the page
 
 
 def write_report(root: Path, out: Path | None = None) -> Path:
@@ -69,12 +69,15 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     with dataset_files.new_output_dir(out, replaces=PAGE) as staging:
         plots = _write_plots(dataset, staging)
         write_previews(dataset, staging / "previews", images=dataset.images[:PREVIEW_VIEWS])
-        atomic.write_text(staging / PAGE, PAGE_TEMPLATE.substitute(
-            root=html.escape(str(root)),
-            rows="\n".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
-                           for k, v in _summary(dataset)),
-            figures="\n".join(f'<img src="{p}" alt="{p[:-4]}">' for p in plots)))
+        atomic.write_text(staging / PAGE, _page(dataset, plots))
     return out / PAGE
+
+
+def _page(dataset: DatasetReader, plots: list[str]) -> str:
+    rows = "\n".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
+                     for k, v in _summary(dataset))
+    figures = "\n".join(f'<img src="{p}" alt="{p[:-4]}">' for p in plots)
+    return PAGE_TEMPLATE.substitute(root=html.escape(str(dataset.root)), rows=rows, figures=figures)
 
 
 def _write_plots(dataset: DatasetReader, out: Path) -> list[str]:

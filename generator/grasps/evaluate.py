@@ -15,7 +15,6 @@ on no object count as failures ("background"). Empty subsets are -1, as in ``eva
 
 from __future__ import annotations
 
-
 import numpy as np
 from pycocotools import mask as mask_utils
 
