@@ -58,7 +58,7 @@ def test_waves_and_objects_that_fall_out_are_removed_and_reported(tmp_path):
     assert kept.isdisjoint(removed) and len(kept | removed) == 10
     # every kept object's centre of mass lies over the bin's cavity: straight below it, the first
     # surface of the bin's own mesh is the floor or an inner wall, not the rim's top or nothing
-    from generator.geometry.shapes import bin_mesh
+    from generator.geometry.bins import bin_mesh
 
     b = scene["recipe"]["bin"]
     container = bin_mesh(b["outer_length_m"], b["outer_width_m"], b["height_m"], b["wall_thickness_m"],
