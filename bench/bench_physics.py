@@ -42,7 +42,8 @@ import yaml  # noqa: E402
 from bench_output import emit  # noqa: E402
 
 from generator.config import validate  # noqa: E402
-from generator.datasets import deepest_penetration, placements, posed_meshes  # noqa: E402
+from generator.datasets import deepest_penetration  # noqa: E402
+from generator.reader import placements, posed_meshes  # noqa: E402
 
 CURVE = (10, 20, 40, 80, 120)
 FILL = 0.4

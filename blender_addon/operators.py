@@ -4,7 +4,6 @@ The open scene is built from the same recipe (config + scene index) and by the s
 functions as a headless run, so what the user sees is what a batch renders.
 """
 
-import json
 from pathlib import Path
 
 import bpy
@@ -132,15 +131,16 @@ class BINSYNTH_OT_preview_labels(bpy.types.Operator):
     bl_label = "Preview labels"
 
     def execute(self, context):
+        from generator.errors import DatasetError
         from generator.exports.preview import write_previews
+        from generator.reader import DatasetReader
 
         out = Path(bpy.path.abspath(settings(context).output_dir))
-        try:
-            coco = json.loads((out / "annotations.json").read_text(encoding="utf-8"))
-            written = write_previews(out, coco, out / "previews", superquadrics=True)
-        except FileNotFoundError:
+        if not (out / "annotations.json").is_file():
             return _reported(self, SceneError(f"{out}: nothing rendered yet: render a view with labels first"))
-        except USER_ERRORS as exc:
+        try:
+            written = write_previews(DatasetReader(out), out / "previews", superquadrics=True)
+        except (DatasetError, *USER_ERRORS) as exc:
             return _reported(self, exc)
         image = bpy.data.images.load(str(written[0]), check_existing=False)
         image.name = "binsynth preview"

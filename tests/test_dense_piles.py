@@ -16,7 +16,8 @@ import pytest
 import yaml
 
 from generator.config import validate
-from generator.datasets import deepest_penetration, placements, posed_meshes
+from generator.datasets import deepest_penetration
+from generator.reader import placements, posed_meshes
 from generator.library import resolve
 from generator.backend import SceneSkippedWarning
 from generator.geometry.bins import bin_mesh

@@ -14,7 +14,7 @@ from pycocotools.cocoeval import COCOeval
 
 from generator.geometry.camera import backproject
 from generator.config import Config
-from generator.datasets import placements, posed_meshes
+from generator.reader import placements, posed_meshes
 from generator.library import resolve
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from tests.conftest import generate_dataset, read_json

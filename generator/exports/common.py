@@ -7,10 +7,9 @@ from pathlib import Path
 from generator.errors import DatasetError
 from generator.io import dataset_files
 from generator.reader import DatasetReader
+from generator.sensors import DEPTH_SENSORS
 
 DEPTH_SOURCES = ("ground_truth", "sensor")
-DEPTH_NOTE = {"ground_truth": "ground truth: the renderer's planar z",
-              "sensor": "binsynth's simulated depth camera (sensor.depth.model {model}), 0 = no return"}
 
 
 def depth_files(dataset: DatasetReader, source: str) -> dict[int, Path]:
@@ -27,7 +26,7 @@ def depth_files(dataset: DatasetReader, source: str) -> dict[int, Path]:
 
 
 def depth_note(config, source: str) -> str:
-    return DEPTH_NOTE[source].format(model=config.sensor.depth.model)
+    return DEPTH_SENSORS["none" if source == "ground_truth" else config.sensor.depth.model].depth_note
 
 
 def export_into_new_dir(root: Path, out: Path, depth: str, write) -> dict:
