@@ -4,24 +4,31 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Callable
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+
+def _new_temp_file(path: Path) -> str:
+    """A new empty file beside ``path``, created as ``open`` creates files (mode 0666 less the
+    process umask, which the kernel applies, so nothing here reads or changes the umask)."""
+    while True:
+        temp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp{path.suffix}"
+        try:
+            os.close(os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return str(temp)
+        except FileExistsError:  # another writer drew the same name: draw again
+            continue
 
 
 def write_via_temp(path: Path, write: Callable[[str], None]) -> None:
     """Call ``write(temp_path)`` for a temp file beside ``path``, fsync it, then rename it over ``path``."""
     path = Path(path)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
+    temp = _new_temp_file(path)
     try:
         write(temp)
         with open(temp, "rb+") as handle:
             os.fsync(handle.fileno())
-        os.chmod(temp, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the file the usual permissions
         os.replace(temp, path)
     except BaseException:
         if os.path.exists(temp):
