@@ -146,19 +146,28 @@ def test_jaw_candidates_on_a_box_close_on_opposite_faces_within_the_opening():
         assert np.linalg.det(R) == pytest.approx(1.0)
 
 
-def test_candidates_are_deterministic_and_cached_by_mesh_content(tmp_path, monkeypatch):
+def test_candidates_are_a_function_of_the_mesh_content_and_mesh_classes_read_them_back_from_disk(tmp_path, monkeypatch):
     monkeypatch.setenv("BINSYNTH_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(candidates, "_MEMO", {})
     box = trimesh.creation.box((0.05, 0.07, 0.09))
-    first = object_grasps(box, _settings(), on_disk=True)
-    files = list(tmp_path.glob("grasps_*.json"))
-    assert len(files) == 1
-    monkeypatch.setattr(candidates, "_MEMO", {})
-    again = object_grasps(box, _settings(), on_disk=True)  # read back from the file
-    fresh = candidates.sample_grasps(box, _settings(), int(files[0].stem.split("_")[1][:15], 16))
+    first = object_grasps(box, _settings(), on_disk=False)
+    assert not list(tmp_path.glob("grasps_*.json"))  # a procedural instance leaves no file
+    # the same content built anew gives the same candidates; the same box moved is other content
+    rebuilt = object_grasps(trimesh.creation.box((0.05, 0.07, 0.09)), _settings(), on_disk=False)
+    moved = box.copy().apply_translation((0.01, 0.0, 0.0))
+    shifted = object_grasps(moved, _settings(), on_disk=False)
     for name in ObjectGrasps.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
-        np.testing.assert_array_equal(getattr(first, name), getattr(fresh, name))
+        np.testing.assert_array_equal(getattr(first, name), getattr(rebuilt, name))
+    assert not np.allclose(shifted.suction_points - (0.01, 0.0, 0.0), first.suction_points)  # drawn afresh
+    stored = object_grasps(box, _settings(), on_disk=True)
+    (path,) = tmp_path.glob("grasps_*.json")
+    for name in ObjectGrasps.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(stored, name), getattr(first, name))
+    # a mesh class's candidates are read from that file, not sampled again: what the file says comes back
+    record = json.loads(path.read_text())
+    record.update(jaw_centres=[], jaw_rotations=[], jaw_contacts=[], jaw_widths=[], jaw_min_friction=[])
+    path.write_text(json.dumps(record))
+    again = object_grasps(box, _settings(), on_disk=True)
+    assert len(again.jaw_widths) == 0 and np.array_equal(again.suction_points, first.suction_points)
     other = object_grasps(box, _settings(suction_radius_m=0.012), on_disk=True)
     assert len(list(tmp_path.glob("grasps_*.json"))) == 2 and not np.array_equal(other.suction_points,
                                                                                    first.suction_points)

@@ -83,6 +83,54 @@ def test_user_mesh_formats_become_classes(tmp_path, suffix):
     assert np.linalg.norm(geometry.mesh.center_mass) < 1e-9
 
 
+def test_what_the_library_hands_out_is_the_caller_s_to_change():
+    library = resolve(Config())
+    dims = {"length_m": 0.1, "width_m": 0.06, "height_m": 0.04}
+    half = np.array([0.05, 0.03, 0.02])  # a box's centre of mass is its middle: its corners lie at +-half
+    library.mesh("box", dims).apply_translation((1.0, 0.0, 0.0))  # as the pipeline poses a mesh
+    geometry = library.geometry("box", dims)
+    geometry.mesh.apply_scale(2.0)
+    names, points = library.keypoints("box", dims)
+    points += 1.0
+    for mesh in (library.mesh("box", dims), library.geometry("box", dims).mesh, library.render_mesh("box", dims)):
+        assert np.allclose(np.abs(mesh.vertices), half)
+    corners = [i for i, n in enumerate(names) if n.startswith("corner_")]
+    assert np.allclose(np.abs(library.keypoints("box", dims)[1][corners]), half)
+    # what is not a copy cannot be changed in place
+    with pytest.raises(ValueError, match="read-only"):
+        geometry.keypoints[0, 0] = 1.0
+    mug = library.geometry("mug", object_geometry.nominal_dimensions(library.template("mug")))
+    assert mug.collision_parts
+    with pytest.raises(ValueError, match="read-only"):
+        mug.collision_parts[0][0, 0] = 1.0
+
+
+def test_a_library_keeps_the_meshes_it_read_and_a_new_one_reads_the_files_again(tmp_path):
+    _write_box(tmp_path / "widget.stl", size=(0.06, 0.04, 0.03))
+    library = user_library(tmp_path / "widget.stl")
+    assert np.allclose(sorted(library.mesh("widget", {"scale": 1.0}).extents), [0.03, 0.04, 0.06])
+    _write_box(tmp_path / "widget.stl", size=(0.08, 0.05, 0.02))  # the user edits the mesh
+    assert np.allclose(sorted(library.mesh("widget", {"scale": 2.0}).extents), [0.06, 0.08, 0.12])  # as first read
+    assert np.allclose(sorted(user_library(tmp_path / "widget.stl").mesh("widget", {"scale": 1.0}).extents),
+                       [0.02, 0.05, 0.08])
+
+
+def test_memoised_values_are_built_once_per_key_and_the_least_recently_used_go_first():
+    from generator.library import DERIVED_MEMO_SIZE
+
+    library, built = resolve(Config()), []
+
+    def value(key):
+        return library.memoised("test", key, lambda: built.append(key) or key)
+
+    assert [value(k) for k in (1, 2, 1)] == [1, 2, 1] and built == [1, 2]
+    assert resolve(Config()).memoised("test", 1, lambda: "other library") == "other library"
+    for key in range(3, DERIVED_MEMO_SIZE + 2):  # fills the memo: 2 is the least recently used, then goes
+        value(key)
+    value(1), value(2)
+    assert built.count(1) == 1 and built.count(2) == 2
+
+
 def test_sidecar_sets_units_mass_keypoints_and_symmetries(tmp_path):
     _write_box(tmp_path / "plate.stl", size=(80.0, 60.0, 10.0))  # millimetres
     (tmp_path / "plate.yaml").write_text(yaml.safe_dump({
@@ -99,7 +147,7 @@ def test_sidecar_sets_units_mass_keypoints_and_symmetries(tmp_path):
     geometry = library.geometry("steel_plate", {"scale": 1.0})
     assert np.allclose(sorted(geometry.mesh.extents), [0.01, 0.06, 0.08])
     schema = keypoint_schema(library, "steel_plate")
-    assert schema["keypoints"] == ["top", "bottom"] and schema["skeleton"] == [[1, 2]]
+    assert list(schema["keypoints"]) == ["top", "bottom"] and schema["skeleton"] == [[1, 2]]
     assert schema["symmetries"] == {"flip": [1, 0]}  # the half turn about x swaps top and bottom
 
 

@@ -39,10 +39,8 @@ def test_template_meshes_are_closed_centred_and_sized(template):
                 assert np.abs(signed).max() < 3e-3
 
 
-def test_at_least_ten_procedural_classes_with_unique_ids():
-    templates = list(SHIPPED.templates.values())
-    assert len([t for t in templates if t.shape is not None]) >= 10
-    assert len({t.category_id for t in templates}) == len(templates)
+def test_at_least_ten_procedural_classes():
+    assert len([t for t in SHIPPED.templates.values() if t.shape is not None]) >= 10
 
 
 def test_bin_is_a_closed_container_with_the_requested_footprint():

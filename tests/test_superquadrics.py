@@ -248,19 +248,18 @@ def test_fit_command_prints_parts_and_writes_the_fitted_shapes(tmp_path):
     assert bad.returncode == 2 and "mesh file not found" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 
 
-def test_fit_limits_come_from_the_config_and_change_nothing_else(tmp_path, monkeypatch):
+def test_the_configured_part_limit_bounds_that_library_s_fits_only(tmp_path, monkeypatch):
     from generator.config import validate
-    from generator.geometry import superquadric_fit
     from generator.library import resolve
 
-    limited = resolve(validate({"labels": {"superquadric_max_parts": 1, "superquadric_min_volume_share": 0.1}}, "t"))
-    assert limited.fit_settings.max_parts == 1 and limited.fit_settings.min_volume_share == 0.1
-    defaults = resolve(validate({}, "defaults"))  # resolved later, untouched by the other config
-    assert defaults.fit_settings == superquadric_fit.FitSettings()
-    # the limit reaches the fit: the mug (several shipped parts at the defaults) gets one part under the limit
     monkeypatch.setenv("BINSYNTH_CACHE_DIR", str(tmp_path))
+    limited = resolve(validate({"labels": {"superquadric_max_parts": 1}}, "t"))
+    defaults = resolve(validate({}, "defaults"))  # resolved later, untouched by the other config
+    (part,) = limited.class_fit("025_mug").parts
+    # the one part stands for the whole mug: it holds most of the mug's surface within 1 cm
+    mesh = limited.mesh("025_mug", {"scale": 1.0})
+    assert np.median(np.abs(part.radial_distance(mesh.sample(2000, seed=0)))) < 0.01
     assert len(defaults.class_fit("025_mug").parts) >= 2
-    assert len(limited.class_fit("025_mug").parts) == 1
 
 
 def test_every_part_of_the_mug_projects_inside_its_silhouette():

@@ -1,6 +1,6 @@
 """Grasp candidates of one object mesh in its object frame, sampled with a generator seeded by
-the mesh content and cached by it (mesh classes on disk, like the convex decompositions;
-procedural instances, each with its own dimensions, in memory only)."""
+the mesh content (mesh classes also cached on disk by it, like the convex decompositions; the
+caller's ``Library`` memoises them in memory)."""
 
 from __future__ import annotations
 
@@ -174,20 +174,14 @@ def _key(digest: str, settings: SamplingSettings) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-_MEMO: dict[str, ObjectGrasps] = {}
-MEMO_SIZE = 256  # instances of a long run: bounded like the library's geometry memo
-
-
 def object_grasps(mesh: trimesh.Trimesh, settings: SamplingSettings, on_disk: bool) -> ObjectGrasps:
-    """The candidates of a mesh (object frame), sampled once per mesh content and settings;
-    ``on_disk``: also kept in the user cache (mesh classes, whose meshes recur across scenes)."""
+    """The candidates of a mesh (object frame), a function of its content and the settings;
+    ``on_disk``: read from and kept in the user cache (mesh classes, whose meshes recur across scenes)."""
     key = _key(meshes.mesh_digest(mesh), settings)
-    if key not in _MEMO:
-        found = meshes.cached_json("grasps", key) if on_disk else None
-        grasps = ObjectGrasps.from_dict(found) if found is not None else sample_grasps(mesh, settings, int(key[:15], 16))
-        if on_disk and found is None:
-            meshes.store_json("grasps", key, grasps.to_dict())
-        if len(_MEMO) >= MEMO_SIZE:
-            _MEMO.pop(next(iter(_MEMO)))
-        _MEMO[key] = grasps
-    return _MEMO[key]
+    found = meshes.cached_json("grasps", key) if on_disk else None
+    if found is not None:
+        return ObjectGrasps.from_dict(found)
+    grasps = sample_grasps(mesh, settings, int(key[:15], 16))
+    if on_disk:
+        meshes.store_json("grasps", key, grasps.to_dict())
+    return grasps

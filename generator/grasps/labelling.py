@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from generator.geometry import meshes
-from generator.grasps.candidates import MEMO_SIZE, SamplingSettings, object_grasps
+from generator.grasps.candidates import SamplingSettings, object_grasps
 from generator.grasps.scene import PlacedObject, SceneGrasps, convex_hulls, scene_grasps
 from generator.grasps.views import annotation_summary, view_grasps, world_record
 
@@ -23,7 +23,7 @@ def view_file(view_id: int) -> str:
 
 
 def label_scene(recipe, physics, library, bin_mesh, cfg) -> SceneGrasps:
-    """Candidates per object (cached by mesh content), moved to the settled poses and checked."""
+    """Candidates per object (memoised by the library by mesh content), moved to the settled poses and checked."""
     settings = SamplingSettings.from_config(cfg)
     placed = []
     for inst in recipe.objects:
@@ -31,25 +31,17 @@ def label_scene(recipe, physics, library, bin_mesh, cfg) -> SceneGrasps:
             continue
         pose = physics.poses[inst.instance_id]
         geometry = library.geometry(inst.template, inst.dimensions)
-        placed.append(PlacedObject(
-            inst.instance_id, pose, library.mass_kg(inst.template, inst.dimensions), _hulls(geometry),
-            # mesh classes recur in every scene: their candidates are worth a file in the user cache
-            object_grasps(geometry.mesh, settings, on_disk=library.template(inst.template).mesh is not None)))
+        digest = meshes.mesh_digest(geometry.mesh)
+        # hulls of the same pieces every scene would cost more than the checks
+        hulls = library.memoised("grasp_hulls", digest, lambda: convex_hulls(
+            list(geometry.collision_parts) or [np.asarray(geometry.mesh.vertices)]))
+        # mesh classes recur in every scene: their candidates are worth a file in the user cache
+        on_disk = library.template(inst.template).mesh is not None
+        candidates = library.memoised("grasp_candidates", (digest, settings),
+                                      lambda: object_grasps(geometry.mesh, settings, on_disk))
+        placed.append(PlacedObject(inst.instance_id, pose, library.mass_kg(inst.template, inst.dimensions), hulls,
+                                   candidates))
     return scene_grasps(placed, bin_mesh, cfg)
-
-
-_HULLS: dict[str, list] = {}
-
-
-def _hulls(geometry) -> list:
-    """The instance's convex collision pieces (the whole hull for convex classes), object frame,
-    memoised by mesh content (hulls of the same pieces every scene would cost more than the checks)."""
-    key = meshes.mesh_digest(geometry.mesh)
-    if key not in _HULLS:
-        if len(_HULLS) >= MEMO_SIZE:
-            _HULLS.pop(next(iter(_HULLS)))
-        _HULLS[key] = convex_hulls(list(geometry.collision_parts) or [np.asarray(geometry.mesh.vertices)])
-    return _HULLS[key]
 
 
 def scene_file_record(scene_id: int, grasps: SceneGrasps) -> dict:

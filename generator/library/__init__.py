@@ -4,15 +4,18 @@ names, checked and loaded once, right after the config is read and before any wo
 The config is a pure schema; everything it points at (user meshes, an authored scene, class
 names) is resolved here. The result is passed down explicitly to the recipe, the Blender side,
 the labels and the writers; nothing module-level is registered or changed.
+
+The Library owns every memo of geometry (class meshes, instances, fits, and what upper layers
+derive from them, see ``memoised``): one library per run, so its memos live as long as the run.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import replace
-from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
+from typing import Callable, Hashable, Mapping, TypeVar
 
 import numpy as np
 import trimesh
@@ -23,7 +26,7 @@ from generator.errors import ConfigError
 from generator.config import Config
 from generator.geometry.superquadric_fit import FitSettings, MeshFit, cached_mesh_fit
 from generator.geometry.superquadrics import EPS_RANGE, canonical
-from generator.library.object_geometry import Geometry
+from generator.library.object_geometry import ClassGeometry, Geometry
 from generator.library.authored_scene import AuthoredScene, load_authored_scene
 from generator.library.templates import ObjectTemplate, parse_template, read_yaml, shipped_templates
 
@@ -32,11 +35,35 @@ DEFAULT_USER_MATERIAL = {"palette": [[0.55, 0.55, 0.58], [0.15, 0.15, 0.17], [0.
                          "roughness": [0.3, 0.6]}
 YCB_LAYOUT = ("google_16k/textured.obj", "tsdf/textured.obj", "poisson/textured.ply", "google_16k/nontextured.ply")
 CONCAVE_SOLIDITY = 0.9  # a user mesh under this share of its hull's volume collides as its convex decomposition
+INSTANCE_MEMO_SIZE = 64  # a scene's objects are asked for by recipe, physics and labels: bounded for long runs
+DERIVED_MEMO_SIZE = 256  # per kind of ``Library.memoised`` (instances of a few scenes)
+
+T = TypeVar("T")
+
+
+class Memo:
+    """Values by key, built on first use; the least recently used goes first beyond ``size``."""
+
+    def __init__(self, size: int | None = None):
+        self._size = size
+        self._values: OrderedDict = OrderedDict()
+
+    def get(self, key: Hashable, build: Callable[[], T]) -> T:
+        if key in self._values:
+            self._values.move_to_end(key)
+            return self._values[key]
+        value = self._values[key] = build()
+        if self._size is not None and len(self._values) > self._size:
+            self._values.popitem(last=False)
+        return value
 
 
 class Library:
     """What a config's classes are: templates by name, their geometry (memoised per library),
-    the authored scene template (or None) and the superquadric fit settings."""
+    the authored scene template (or None) and the superquadric fit settings.
+
+    What it hands out is the caller's to change: meshes are fresh copies, keypoints copied,
+    collision point sets and the rest of a ``Geometry`` read-only arrays and tuples."""
 
     def __init__(self, templates: Mapping[str, ObjectTemplate], user_classes: tuple[str, ...],
                  authored_scene: AuthoredScene | None, fit_settings: FitSettings):
@@ -44,9 +71,10 @@ class Library:
         self.user_classes = user_classes
         self.authored_scene = authored_scene
         self.fit_settings = fit_settings
-        # a scene's objects are asked for by recipe, physics and labels: memoise them, bounded for long runs
-        self._geometry = lru_cache(maxsize=64)(self._build_geometry)
-        self._fits: dict[str, MeshFit] = {}
+        # the templates are fixed for the library's life, so per-class memos are keyed by class name
+        self._class_meshes, self._render_meshes, self._classes, self._fits = Memo(), Memo(), Memo(), Memo()
+        self._instances = Memo(INSTANCE_MEMO_SIZE)
+        self._derived: dict[str, Memo] = {}
 
     def template(self, name: str) -> ObjectTemplate:
         try:
@@ -54,44 +82,59 @@ class Library:
         except KeyError:
             raise ConfigError(f"unknown template {name!r} (known: {', '.join(sorted(self.templates))})") from None
 
+    def memoised(self, kind: str, key: Hashable, build: Callable[[], T]) -> T:
+        """What an upper layer derives from an instance's geometry (grasp candidates, hulls),
+        memoised here under ``kind`` and ``key`` so that it lives as long as the geometry does.
+        The value is shared: treat it as read-only."""
+        return self._derived.setdefault(kind, Memo(DERIVED_MEMO_SIZE)).get(key, build)
+
     # --- per instance (object frame, origin at the centre of mass, metres) ----------------------------
 
     def geometry(self, name: str, dimensions: dict[str, float]) -> Geometry:
-        """Shared between callers: do not modify (the accessors below hand out copies)."""
-        return self._geometry(name, tuple(sorted(dimensions.items())))
+        """The instance's geometry, its mesh a copy of the memoised one (transform it at will)."""
+        shared = self._instance(name, dimensions)
+        return replace(shared, mesh=shared.mesh.copy())
 
-    def _build_geometry(self, name: str, dimensions: tuple) -> Geometry:
-        return object_geometry.instance_geometry(self.template(name), dict(dimensions))
+    def _instance(self, name: str, dimensions: dict[str, float]) -> Geometry:
+        """The memoised geometry, shared: for this class's own reading only."""
+        def build() -> Geometry:
+            template = self.template(name)
+            if template.shape is not None:
+                return object_geometry.shape_geometry(template, dimensions)
+            return object_geometry.scaled_geometry(self._class_geometry(name), dimensions)
+
+        return self._instances.get((name, tuple(sorted(dimensions.items()))), build)
 
     def mesh(self, name: str, dimensions: dict[str, float]) -> trimesh.Trimesh:
-        return self.geometry(name, dimensions).mesh.copy()
+        """A copy of the instance's mesh (callers move it to their poses)."""
+        return self._instance(name, dimensions).mesh.copy()
 
     def render_mesh(self, name: str, dimensions: dict[str, float]) -> trimesh.Trimesh:
-        """What is drawn of an instance: its mesh, or the template's render mesh (a textured scan of
-        the same object in the same frame) where it has one."""
+        """What is drawn of an instance (a new mesh): its mesh, or the template's render mesh (a
+        textured scan of the same object in the same frame) where it has one."""
         template = self.template(name)
         if template.render_mesh is None:
             return self.mesh(name, dimensions)
-        return object_geometry.render_geometry(template, dimensions)
+        return object_geometry.render_geometry(self._render_mesh(name), self._class_mesh(name)[1], dimensions)
 
     def keypoints(self, name: str, dimensions: dict[str, float]) -> tuple[list[str], np.ndarray]:
-        geometry = self.geometry(name, dimensions)
+        geometry = self._instance(name, dimensions)
         return list(geometry.keypoint_names), geometry.keypoints.copy()
 
     def collision_parts(self, name: str, dimensions: dict[str, float]) -> list[trimesh.Trimesh]:
-        """Convex collision pieces; empty when the whole mesh's hull is used."""
+        """Convex collision pieces (new meshes); empty when the whole mesh's hull is used."""
         if self.template(name).collision == "convex_hull":
             return []
-        return [trimesh.convex.convex_hull(points) for points in self.geometry(name, dimensions).collision_parts]
+        return [trimesh.convex.convex_hull(points) for points in self._instance(name, dimensions).collision_parts]
 
     def superquadrics(self, name: str, dimensions: dict[str, float]) -> list:
         """Exact (declared) parts for procedural shapes, fitted (cached) ones for mesh classes."""
         template = self.template(name)
         fit = self.class_fit(name) if template.mesh is not None else None
-        return object_geometry.superquadric_parts(template, dimensions, fit)
+        return object_geometry.superquadric_parts(self._instance(name, dimensions), dimensions, fit)
 
     def mass_kg(self, name: str, dimensions: dict[str, float]) -> float:
-        return object_geometry.mass_kg(self.template(name), self.geometry(name, dimensions), dimensions)
+        return object_geometry.mass_kg(self.template(name), self._instance(name, dimensions), dimensions)
 
     # --- per class --------------------------------------------------------------------------------------
 
@@ -99,7 +142,24 @@ class Library:
         return self.geometry(name, object_geometry.nominal_dimensions(self.template(name)))
 
     def symmetry_permutations(self, name: str) -> dict[str, list[int] | str]:
-        return object_geometry.symmetry_permutations(self.template(name), self.nominal_geometry(name))
+        nominal = self._instance(name, object_geometry.nominal_dimensions(self.template(name)))
+        return object_geometry.symmetry_permutations(self.template(name), nominal)
+
+    # memoised and shared: read here, never handed out
+
+    def _class_mesh(self, name: str) -> tuple[trimesh.Trimesh, np.ndarray]:
+        """A mesh class's mesh in its file frame and its centre of mass there."""
+        return self._class_meshes.get(name, lambda: object_geometry.class_mesh(self.template(name)))
+
+    def _render_mesh(self, name: str) -> trimesh.Trimesh:
+        return self._render_meshes.get(name, lambda: object_geometry.class_render_mesh(self.template(name)))
+
+    def _class_geometry(self, name: str) -> ClassGeometry:
+        return self._classes.get(name, lambda: object_geometry.class_geometry(self.template(name), *self._class_mesh(name)))
+
+    def check_render_frame(self, name: str) -> None:
+        """Refuse a render mesh that is not the class's mesh in its frame (a ConfigError of one line)."""
+        object_geometry.check_render_frame(self.template(name), self._class_mesh(name)[0], self._render_mesh(name))
 
     def check_fit(self, name: str) -> None:
         """Refuse a mesh class whose fitted superquadrics cannot be labelled (in one line naming the file)."""
@@ -113,14 +173,14 @@ class Library:
 
     def class_fit(self, name: str) -> MeshFit:
         """A mesh class's fitted superquadric parts at scale 1, in its object frame."""
-        if name not in self._fits:
-            template = self.template(name)
-            mesh, centre = object_geometry.class_mesh(template)
-            fit = cached_mesh_fit(mesh, self.fit_settings)
+        def fit() -> MeshFit:
+            mesh, centre = self._class_mesh(name)
+            found = cached_mesh_fit(mesh, self.fit_settings)
             shift = np.eye(4)
             shift[:3, 3] = -centre
-            self._fits[name] = MeshFit([p.transformed(shift) for p in fit.parts], fit.quality)
-        return self._fits[name]
+            return MeshFit([p.transformed(shift) for p in found.parts], found.quality)
+
+        return self._fits.get(name, fit)
 
 
 def resolve(config: Config, source: str = "config") -> Library:
@@ -134,8 +194,6 @@ def resolve(config: Config, source: str = "config") -> Library:
         if name not in templates:
             raise ConfigError(f"{source}: objects.classes: unknown template {name!r} "
                               f"(known: {', '.join(sorted(shipped) + sorted(user))})")
-        if templates[name].render_mesh is not None:
-            object_geometry.check_render_frame(templates[name])
     ids = sorted(templates[name].category_id for name in config.objects.classes)
     repeated = sorted({i for i in ids if ids.count(i) > 1})
     if repeated:
@@ -148,6 +206,9 @@ def resolve(config: Config, source: str = "config") -> Library:
     fit = replace(FitSettings(), max_parts=config.labels.superquadric_max_parts,
                   min_volume_share=config.labels.superquadric_min_volume_share)
     library = Library(templates, tuple(user), scene, fit)
+    for name in config.objects.classes:
+        if templates[name].render_mesh is not None:
+            library.check_render_frame(name)
     for name in user:
         library.symmetry_permutations(name)  # a symmetry that maps no keypoint onto another is an error now
     for name in sorted(set(user) & set(config.objects.classes)):

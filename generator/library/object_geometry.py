@@ -2,17 +2,18 @@
 
 Per sampled instance every class gives the same things: mesh, convex collision parts, named
 keypoints and superquadric parts, all in the object frame whose origin is the centre of mass
-(what the rigid-body solver needs). Mesh files are loaded and repaired once per process and
-file content (memoised by path, size and modification time), so nothing needs clearing when a
-user edits a mesh.
+(what the rigid-body solver needs).
+
+The split: ``generator.geometry.meshes`` knows mesh files (load, repair, check, decompose) and
+nothing of templates; this module turns a template into its geometry, computing afresh on every
+call; the ``Library`` memoises what these functions return, so nothing here is cached.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +34,28 @@ SYMMETRY_MATCH_TOL = 0.05  # a symmetry must map each keypoint within this share
 RENDER_FRAME_TOL = 0.02
 
 
+def _read_only(array) -> np.ndarray:
+    array = np.array(array, float)
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True)
 class Geometry:
-    """One instance in its object frame (origin at the centre of mass), metres. Shared: do not modify."""
+    """One instance in its object frame (origin at the centre of mass), metres. Everything but
+    the mesh is immutable (tuples, read-only arrays); the ``Library`` hands out a copy of the mesh."""
     mesh: trimesh.Trimesh
-    collision_parts: list[np.ndarray]  # convex piece point sets; empty: the whole mesh's hull
-    keypoint_names: list[str]
+    collision_parts: tuple[np.ndarray, ...]  # convex piece point sets; empty: the whole mesh's hull
+    keypoint_names: tuple[str, ...]
     keypoints: np.ndarray
+    # procedural shapes: their declared parts [(eps1, eps2, scale, centre, (axis, angle_deg))];
+    # mesh classes: None (their parts are the class's fit, scaled)
+    declared_superquadrics: tuple | None = None
+
+    @classmethod
+    def of(cls, mesh, collision_parts, keypoint_names, keypoints, declared_superquadrics=None) -> "Geometry":
+        return cls(mesh, tuple(_read_only(p) for p in collision_parts), tuple(keypoint_names), _read_only(keypoints),
+                   None if declared_superquadrics is None else tuple(declared_superquadrics))
 
 
 @dataclass(frozen=True)
@@ -51,13 +67,6 @@ class ClassGeometry:
     collision_parts: list[np.ndarray]
     keypoint_names: list[str]
     keypoints: np.ndarray
-
-
-@dataclass(frozen=True)
-class _Keyed:
-    """A template handed to a memoised function under a key that stands for its content."""
-    key: tuple
-    template: ObjectTemplate = field(compare=False, hash=False)
 
 
 def mesh_file(template: ObjectTemplate) -> Path:
@@ -76,28 +85,8 @@ def _relative(template: ObjectTemplate, source: str) -> Path:
     return path if path.is_absolute() else template.source_dir / path
 
 
-def _file_key(path: Path) -> tuple:
-    """(path, size, modification time): stands for the file's content in memoised loads."""
-    path = path.resolve()
-    try:
-        stat = path.stat()
-        return str(path), stat.st_size, stat.st_mtime_ns
-    except OSError:  # loading will name the missing file
-        return str(path), None, None
-
-
-def _content_key(template: ObjectTemplate) -> tuple:
-    return template.model_dump_json(), _file_key(mesh_file(template))
-
-
 def class_mesh(template: ObjectTemplate) -> tuple[trimesh.Trimesh, np.ndarray]:
-    """(the class's mesh in its file frame, metres, repaired; its centre of mass). Shared: do not modify."""
-    return _class_mesh(_Keyed(_content_key(template), template))
-
-
-@lru_cache(maxsize=64)
-def _class_mesh(keyed: _Keyed) -> tuple[trimesh.Trimesh, np.ndarray]:
-    template = keyed.template
+    """(the class's mesh in its file frame, metres, repaired; its centre of mass), loaded now."""
     with warnings.catch_warnings():
         if template.mesh.file.startswith("ycb:"):  # 20 shipped YCB scans need the same known repair: no news
             warnings.simplefilter("ignore", meshes.MeshRepairWarning)
@@ -105,46 +94,36 @@ def _class_mesh(keyed: _Keyed) -> tuple[trimesh.Trimesh, np.ndarray]:
     return mesh, np.asarray(mesh.center_mass, float)
 
 
-@lru_cache(maxsize=64)
-def _render_mesh(key: tuple, units: str, scale: float) -> trimesh.Trimesh:
-    return meshes.load_render_mesh(Path(key[0]), units, scale)
-
-
 def class_render_mesh(template: ObjectTemplate) -> trimesh.Trimesh:
-    """The template's render mesh in the mesh file's frame, metres. Shared: do not modify."""
+    """The template's render mesh in the mesh file's frame, metres, loaded now."""
     source = template.render_mesh
-    return _render_mesh(_file_key(render_file(template)), source.units, source.scale)
+    return meshes.load_render_mesh(render_file(template).resolve(), source.units, source.scale)
 
 
-def check_render_frame(template: ObjectTemplate) -> None:
-    """Refuse a render mesh that is not the template's object in the template's frame (its labels
-    would not fit what is drawn), in one line naming both files."""
-    shown, labelled = np.asarray(class_render_mesh(template).vertices), np.asarray(class_mesh(template)[0].vertices)
-    worst = max(float(np.percentile(cKDTree(b).query(a)[0], 95)) for a, b in ((shown, labelled), (labelled, shown)))
-    size = float(np.linalg.norm(class_mesh(template)[0].extents))
+def check_render_frame(template: ObjectTemplate, labelled: trimesh.Trimesh, shown: trimesh.Trimesh) -> None:
+    """Refuse a render mesh (``shown``) that is not the template's object (``labelled``, its class
+    mesh) in the template's frame (its labels would not fit what is drawn), in one line naming both files."""
+    drawn, labels = np.asarray(shown.vertices), np.asarray(labelled.vertices)
+    worst = max(float(np.percentile(cKDTree(b).query(a)[0], 95)) for a, b in ((drawn, labels), (labels, drawn)))
+    size = float(np.linalg.norm(labelled.extents))
     if worst > RENDER_FRAME_TOL * size:
         raise ConfigError(f"{render_file(template)}: not the shape of {mesh_file(template)} in its frame (their "
                           f"surfaces lie {1000 * worst:.1f} mm apart, at most {1000 * RENDER_FRAME_TOL * size:.1f} mm "
                           "is allowed); it cannot be drawn in its place")
 
 
-def render_geometry(template: ObjectTemplate, dimensions: dict[str, float]) -> trimesh.Trimesh:
-    """What is drawn of a mesh instance with a render mesh: that mesh in the instance's object frame
-    (centred on the template mesh's centre of mass, scaled), its surface (textures) kept."""
-    mesh = class_render_mesh(template).copy()
-    mesh.apply_translation(-class_mesh(template)[1])
+def render_geometry(render_mesh: trimesh.Trimesh, centre: np.ndarray, dimensions: dict[str, float]) -> trimesh.Trimesh:
+    """What is drawn of a mesh instance with a render mesh: that mesh (in the mesh file's frame)
+    moved to the instance's object frame (centred on the class mesh's centre of mass, scaled), its
+    surface (textures) kept; a new mesh."""
+    mesh = render_mesh.copy()
+    mesh.apply_translation(-centre)
     mesh.apply_scale(dimensions.get("scale", 1.0))
     return mesh
 
 
-def class_geometry(template: ObjectTemplate) -> ClassGeometry:
-    return _class_geometry(_Keyed(_content_key(template), template))
-
-
-@lru_cache(maxsize=64)
-def _class_geometry(keyed: _Keyed) -> ClassGeometry:
-    template = keyed.template
-    mesh, centre = class_mesh(template)
+def class_geometry(template: ObjectTemplate, mesh: trimesh.Trimesh, centre: np.ndarray) -> ClassGeometry:
+    """The class at scale 1 from its ``class_mesh``; a convex decomposition comes from its cache (or coacd)."""
     parts = []
     if template.collision == "convex_decomposition":
         parts = [p - centre for p in meshes.convex_decomposition(mesh)]
@@ -169,17 +148,19 @@ def _mesh_keypoints(template: ObjectTemplate, mesh: trimesh.Trimesh) -> tuple[li
     return names, np.asarray(points, float)
 
 
-def instance_geometry(template: ObjectTemplate, dimensions: dict[str, float]) -> Geometry:
-    """The instance's geometry (a fresh object: shapes cache their own builds, mesh classes are scaled copies)."""
-    if template.shape is not None:
-        mesh, parts = shapes.object_geometry(template.shape, dimensions)
-        names, points = shapes.object_keypoints(template.shape, dimensions)
-        return Geometry(mesh, parts, names, points)
+def shape_geometry(template: ObjectTemplate, dimensions: dict[str, float]) -> Geometry:
+    """A procedural instance, built now."""
+    built = shapes.object_geometry(template.shape, dimensions)
+    return Geometry.of(built.mesh, built.collision_parts, built.keypoint_names, built.keypoints,
+                       built.superquadric_parts)
+
+
+def scaled_geometry(cls: ClassGeometry, dimensions: dict[str, float]) -> Geometry:
+    """A mesh class's instance: its class geometry scaled (a new mesh)."""
     s = dimensions.get("scale", 1.0)
-    cls = class_geometry(template)
     mesh = cls.mesh.copy()
     mesh.apply_scale(s)
-    return Geometry(mesh, [s * p for p in cls.collision_parts], list(cls.keypoint_names), s * cls.keypoints)
+    return Geometry.of(mesh, [s * p for p in cls.collision_parts], cls.keypoint_names, s * cls.keypoints)
 
 
 def nominal_dimensions(template: ObjectTemplate) -> dict[str, float]:
@@ -198,7 +179,7 @@ def frame_offset(template: ObjectTemplate) -> list[float] | None:
     """For mesh classes: where the object frame's origin (centre of mass) lies in the mesh file's frame."""
     if template.mesh is None:
         return None
-    return [round(float(c), 9) for c in class_geometry(template).centre]
+    return [round(float(c), 9) for c in class_mesh(template)[1]]
 
 
 # --- symmetries and keypoint structure --------------------------------------------------------------
@@ -239,11 +220,11 @@ def keypoint_skeleton(template: ObjectTemplate, names: list[str]) -> list[tuple[
     return list(template.skeleton)
 
 
-def superquadric_parts(template: ObjectTemplate, dimensions: dict[str, float], class_fit: MeshFit | None) -> list:
+def superquadric_parts(geometry: Geometry, dimensions: dict[str, float], class_fit: MeshFit | None) -> list:
     """The instance's superquadric parts in its object frame: exact (declared) for procedural
     shapes; for mesh classes ``class_fit`` (the class's fit at scale 1, object frame) scaled."""
-    if template.shape is not None:
+    if geometry.declared_superquadrics is not None:
         return [Superquadric(e1, e2, tuple(scale), rotation_about(axis, angle_deg), np.asarray(centre))
-                for e1, e2, scale, centre, (axis, angle_deg) in shapes.object_superquadric_parts(template.shape, dimensions)]
+                for e1, e2, scale, centre, (axis, angle_deg) in geometry.declared_superquadrics]
     s = dimensions.get("scale", 1.0)
     return [Superquadric(q.eps1, q.eps2, tuple(s * a for a in q.scale), q.R, s * q.t) for q in class_fit.parts]

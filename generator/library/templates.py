@@ -9,7 +9,6 @@ templates a config uses and ``generator.library.object_geometry`` builds their g
 
 from __future__ import annotations
 
-from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
@@ -25,6 +24,9 @@ PATTERNS = ("plain", "mottled", "label", "stripes", "speckled", "wood", "checker
 # Principled BSDF families; generator.recipe.FINISHES gives each its physical ranges per instance.
 FAMILIES = ("plastic", "cardboard", "metal", "brushed_metal", "rubber", "fruit", "wood", "clear_plastic", "glass")
 SHIPPED_DIR = TEMPLATES_DIR / "objects"
+# libyaml's parser where PyYAML has it: the same documents, and the shipped templates are read
+# for every resolve (the pure-Python parser takes most of a second for them)
+SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 class MaterialDistribution(BaseModel):
@@ -95,7 +97,7 @@ class ObjectTemplate(BaseModel):
             if self.collision == "convex_decomposition":
                 raise ValueError("procedural shapes collide as convex_hull or convex_parts")
             if self.keypoints is not None or self.skeleton or self.symmetries:
-                raise ValueError("procedural shapes define their keypoints and symmetries in generator/shapes.py")
+                raise ValueError("procedural shapes define their keypoints and symmetries in generator/geometry/shapes")
             if self.render_mesh is not None:
                 raise ValueError("only mesh templates take a render_mesh")
         else:
@@ -132,15 +134,15 @@ def parse_template(raw, where: Path, source_dir: Path) -> ObjectTemplate:
 
 def read_yaml(path: Path):
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml.load(path.read_text(encoding="utf-8"), Loader=SAFE_LOADER)
     except FileNotFoundError:
         raise ConfigError(f"{path}: template not found") from None
     except yaml.YAMLError:
         raise ConfigError(f"{path}: invalid YAML") from None
 
 
-@lru_cache(maxsize=1)  # the shipped files are part of the installed package: read once per process
-def _shipped() -> tuple[ObjectTemplate, ...]:
+def shipped_templates() -> dict[str, ObjectTemplate]:
+    """Every template shipped in templates/objects, by name, read now (once per ``resolve``)."""
     found = []
     for path in sorted(SHIPPED_DIR.glob("*.yaml")):
         template = parse_template(read_yaml(path), path, path.parent)
@@ -150,9 +152,4 @@ def _shipped() -> tuple[ObjectTemplate, ...]:
     ids = [t.category_id for t in found]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{SHIPPED_DIR}: duplicate category_id among templates")
-    return tuple(found)
-
-
-def shipped_templates() -> dict[str, ObjectTemplate]:
-    """Every template shipped in templates/objects, by name (a new dict each call; the templates are frozen)."""
-    return {t.name: t for t in _shipped()}
+    return {t.name: t for t in found}
