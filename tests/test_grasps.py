@@ -151,16 +151,11 @@ def test_candidates_are_a_function_of_the_mesh_content_and_mesh_classes_read_the
     box = trimesh.creation.box((0.05, 0.07, 0.09))
     first = object_grasps(box, _settings(), on_disk=False)
     assert not list(tmp_path.glob("grasps_*.json"))  # a procedural instance leaves no file
-    # the same content built anew gives the same candidates; the same box moved is other content
-    rebuilt = object_grasps(trimesh.creation.box((0.05, 0.07, 0.09)), _settings(), on_disk=False)
-    moved = box.copy().apply_translation((0.01, 0.0, 0.0))
-    shifted = object_grasps(moved, _settings(), on_disk=False)
-    for name in ObjectGrasps.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(first, name), getattr(rebuilt, name))
-    assert not np.allclose(shifted.suction_points - (0.01, 0.0, 0.0), first.suction_points)  # drawn afresh
+    rebuilt = object_grasps(trimesh.creation.box((0.05, 0.07, 0.09)), _settings(), on_disk=False)  # same content
     stored = object_grasps(box, _settings(), on_disk=True)
     (path,) = tmp_path.glob("grasps_*.json")
     for name in ObjectGrasps.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(rebuilt, name), getattr(first, name))
         np.testing.assert_array_equal(getattr(stored, name), getattr(first, name))
     # a mesh class's candidates are read from that file, not sampled again: what the file says comes back
     record = json.loads(path.read_text())
@@ -168,8 +163,10 @@ def test_candidates_are_a_function_of_the_mesh_content_and_mesh_classes_read_the
     path.write_text(json.dumps(record))
     again = object_grasps(box, _settings(), on_disk=True)
     assert len(again.jaw_widths) == 0 and np.array_equal(again.suction_points, first.suction_points)
+    # the same box moved is other content, and other settings other candidates: each gets a file of its own
+    object_grasps(box.copy().apply_translation((0.01, 0.0, 0.0)), _settings(), on_disk=True)
     other = object_grasps(box, _settings(suction_radius_m=0.012), on_disk=True)
-    assert len(list(tmp_path.glob("grasps_*.json"))) == 2 and not np.array_equal(other.suction_points,
+    assert len(list(tmp_path.glob("grasps_*.json"))) == 3 and not np.array_equal(other.suction_points,
                                                                                    first.suction_points)
 
 

@@ -83,26 +83,26 @@ def test_user_mesh_formats_become_classes(tmp_path, suffix):
     assert np.linalg.norm(geometry.mesh.center_mass) < 1e-9
 
 
-def test_what_the_library_hands_out_is_the_caller_s_to_change():
+def test_what_the_library_hands_out_never_changes_what_it_keeps():
     library = resolve(Config())
     dims = {"length_m": 0.1, "width_m": 0.06, "height_m": 0.04}
     half = np.array([0.05, 0.03, 0.02])  # a box's centre of mass is its middle: its corners lie at +-half
     library.mesh("box", dims).apply_translation((1.0, 0.0, 0.0))  # as the pipeline poses a mesh
+    library.mesh("box", dims).vertices[:] = 0.0  # a copy: the caller's to edit
     geometry = library.geometry("box", dims)
-    geometry.mesh.apply_scale(2.0)
+    geometry.mesh.apply_scale(2.0)  # moving a geometry's mesh gives it new arrays of its own
     names, points = library.keypoints("box", dims)
     points += 1.0
     for mesh in (library.mesh("box", dims), library.geometry("box", dims).mesh, library.render_mesh("box", dims)):
         assert np.allclose(np.abs(mesh.vertices), half)
     corners = [i for i, n in enumerate(names) if n.startswith("corner_")]
     assert np.allclose(np.abs(library.keypoints("box", dims)[1][corners]), half)
-    # what is not a copy cannot be changed in place
-    with pytest.raises(ValueError, match="read-only"):
-        geometry.keypoints[0, 0] = 1.0
+    # a geometry cannot be edited in place
     mug = library.geometry("mug", object_geometry.nominal_dimensions(library.template("mug")))
     assert mug.collision_parts
-    with pytest.raises(ValueError, match="read-only"):
-        mug.collision_parts[0][0, 0] = 1.0
+    for array in (mug.mesh.vertices, mug.mesh.faces, mug.keypoints, mug.collision_parts[0]):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 0
 
 
 def test_a_library_keeps_the_meshes_it_read_and_a_new_one_reads_the_files_again(tmp_path):

@@ -62,8 +62,9 @@ class Library:
     """What a config's classes are: templates by name, their geometry (memoised per library),
     the authored scene template (or None) and the superquadric fit settings.
 
-    What it hands out is the caller's to change: meshes are fresh copies, keypoints copied,
-    collision point sets and the rest of a ``Geometry`` read-only arrays and tuples."""
+    What it hands out never changes what it keeps: ``mesh``, ``render_mesh`` and ``keypoints``
+    are copies, the caller's to change; a ``Geometry`` is immutable (its mesh a new object over
+    read-only arrays: it can be moved, not edited in place), cheap for the many calls that only read."""
 
     def __init__(self, templates: Mapping[str, ObjectTemplate], user_classes: tuple[str, ...],
                  authored_scene: AuthoredScene | None, fit_settings: FitSettings):
@@ -91,12 +92,12 @@ class Library:
     # --- per instance (object frame, origin at the centre of mass, metres) ----------------------------
 
     def geometry(self, name: str, dimensions: dict[str, float]) -> Geometry:
-        """The instance's geometry, its mesh a copy of the memoised one (transform it at will)."""
+        """The instance's geometry; its mesh a new mesh object, so moving it leaves the memo as it is."""
         shared = self._instance(name, dimensions)
-        return replace(shared, mesh=shared.mesh.copy())
+        return replace(shared, mesh=object_geometry.frozen_copy(shared.mesh))
 
     def _instance(self, name: str, dimensions: dict[str, float]) -> Geometry:
-        """The memoised geometry, shared: for this class's own reading only."""
+        """The memoised geometry (its mesh keeps what trimesh derives, such as the volume): read here only."""
         def build() -> Geometry:
             template = self.template(name)
             if template.shape is not None:
@@ -106,7 +107,7 @@ class Library:
         return self._instances.get((name, tuple(sorted(dimensions.items()))), build)
 
     def mesh(self, name: str, dimensions: dict[str, float]) -> trimesh.Trimesh:
-        """A copy of the instance's mesh (callers move it to their poses)."""
+        """A writable copy of the instance's mesh (callers move it to their poses)."""
         return self._instance(name, dimensions).mesh.copy()
 
     def render_mesh(self, name: str, dimensions: dict[str, float]) -> trimesh.Trimesh:

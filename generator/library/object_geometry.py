@@ -34,16 +34,24 @@ SYMMETRY_MATCH_TOL = 0.05  # a symmetry must map each keypoint within this share
 RENDER_FRAME_TOL = 0.02
 
 
-def _read_only(array) -> np.ndarray:
-    array = np.array(array, float)
+def _read_only(array, dtype=float) -> np.ndarray:
+    array = np.array(array, dtype)
     array.setflags(write=False)
     return array
 
 
+def frozen_copy(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """A new mesh over read-only copies of ``mesh``'s vertices and faces (its metadata, where a
+    mesh file's surface rides, kept): it can be moved, which gives it new arrays, but not edited
+    in place. Copying the two arrays is what makes it cheap enough to hand out on every call."""
+    return trimesh.Trimesh(_read_only(mesh.vertices), _read_only(mesh.faces, np.int64), process=False,
+                           metadata=dict(mesh.metadata))
+
+
 @dataclass(frozen=True)
 class Geometry:
-    """One instance in its object frame (origin at the centre of mass), metres. Everything but
-    the mesh is immutable (tuples, read-only arrays); the ``Library`` hands out a copy of the mesh."""
+    """One instance in its object frame (origin at the centre of mass), metres; immutable: the
+    mesh over read-only arrays (``frozen_copy``), the rest tuples and read-only arrays."""
     mesh: trimesh.Trimesh
     collision_parts: tuple[np.ndarray, ...]  # convex piece point sets; empty: the whole mesh's hull
     keypoint_names: tuple[str, ...]
@@ -54,8 +62,8 @@ class Geometry:
 
     @classmethod
     def of(cls, mesh, collision_parts, keypoint_names, keypoints, declared_superquadrics=None) -> "Geometry":
-        return cls(mesh, tuple(_read_only(p) for p in collision_parts), tuple(keypoint_names), _read_only(keypoints),
-                   None if declared_superquadrics is None else tuple(declared_superquadrics))
+        return cls(frozen_copy(mesh), tuple(_read_only(p) for p in collision_parts), tuple(keypoint_names),
+                   _read_only(keypoints), None if declared_superquadrics is None else tuple(declared_superquadrics))
 
 
 @dataclass(frozen=True)
