@@ -371,7 +371,7 @@ class LabelsConfig(Section):
 
 
 class GraspsConfig(Section):
-    """Grasp labels (README, "Grasp labels"): suction and parallel-jaw grasps per object."""
+    """Grasp labels (docs/config.md, "Grasp labels"): suction and parallel-jaw grasps per object."""
 
     enabled: bool = Field(False, description="label suction and parallel-jaw grasps (scenes/<id>/grasps*.json, "
                                              "annotation 'grasps')")

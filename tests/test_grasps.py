@@ -21,6 +21,7 @@ from generator.grasps.candidates import ObjectGrasps, SamplingSettings, object_g
 from generator.grasps.evaluate import angle_difference, evaluate_grasps, rectangle_iou
 from generator.grasps.scene import PlacedObject, convex_hulls, scene_grasps
 from generator.grasps.views import jaw_rectangles, rectangle_corners
+from generator.reader import DatasetReader
 from tests.conftest import REPO, TINY_CONFIG, generate_dataset, read_json
 
 CFG = GraspsConfig(enabled=True)
@@ -280,7 +281,7 @@ def test_evaluator_assigns_predictions_to_layers_and_difficulties(tmp_path):
     anns = [{"id": 1000 + i, "image_id": 1, "instance_id": i + 1, "layer": i,
              "segmentation": {**mask_utils.encode(m), "counts": mask_utils.encode(m)["counts"].decode()}}
             for i, m in enumerate(masks)]
-    image = {"id": 1, "file_name": "scenes/000000/rgb_000.png", "view_id": 0, "difficulty": 3,
+    image = {"id": 1, "file_name": "scenes/000000/rgb_000.png", "scene_id": 0, "view_id": 0, "difficulty": 3,
              "camera": {"K": [[100.0, 0, 20], [0, 100.0, 10], [0, 0, 1]]}}
     (tmp_path / "scenes/000000").mkdir(parents=True)
     view = {"objects": [{"annotation_id": 1000, "instance_id": 1, "parallel_jaw": [],
@@ -288,16 +289,17 @@ def test_evaluator_assigns_predictions_to_layers_and_difficulties(tmp_path):
                         {"annotation_id": 1001, "instance_id": 2, "parallel_jaw": [],
                          "suction": [{"pixel": [30.0, 10.0], "depth": 1.0, "score": 0.3}]}]}
     (tmp_path / "scenes/000000/grasps_000.json").write_text(json.dumps(view), encoding="utf-8")
-    coco = {"images": [image], "annotations": anns}
+    (tmp_path / "annotations.json").write_text(json.dumps({"images": [image], "annotations": anns}), encoding="utf-8")
+    dataset = DatasetReader(tmp_path)
     preds = [{"image_id": 1, "type": "suction", "pixel": [10.6, 10.6], "score": 0.9},  # 0.85 px: hit, layer 0
              {"image_id": 1, "type": "suction", "pixel": [11.5, 10.0], "score": 0.5},  # 1.5 px: miss, layer 0
              {"image_id": 1, "type": "suction", "pixel": [30.0, 10.0], "score": 0.7}]  # on a grasp below tau
-    result = evaluate_grasps(tmp_path, coco, preds, tau=0.5, radius=0.01)["suction"]
+    result = evaluate_grasps(dataset, preds, tau=0.5, radius=0.01)["suction"]
     assert result["success_rate"] == pytest.approx(1 / 3, abs=1e-6)
     assert result["top1_success_rate"] == 1.0  # the best-scored prediction hit
     assert result["per_layer"] == {"0": 0.5, "1": 0.0, "2": -1.0, "3": -1.0, "background": -1.0}
     assert result["per_difficulty"]["3"] == pytest.approx(1 / 3, abs=1e-6) and result["per_difficulty"]["1"] == -1.0
-    low_tau = evaluate_grasps(tmp_path, coco, preds, tau=0.2, radius=0.01)["suction"]
+    low_tau = evaluate_grasps(dataset, preds, tau=0.2, radius=0.01)["suction"]
     assert low_tau["per_layer"]["1"] == 1.0
 
 
@@ -404,8 +406,8 @@ def test_evaluate_grasps_scores_ground_truth_as_hits_and_far_points_as_misses(gr
                     wrong.append({"image_id": image["id"], "type": "parallel_jaw", "rect": away, "score": 1.0})
     assert perfect
     radius = CFG.suction_radius_m
-    good = evaluate_grasps(grasp_dataset, coco, perfect, 0.5, radius)
-    bad = evaluate_grasps(grasp_dataset, coco, wrong, 0.5, radius)
+    good = evaluate_grasps(DatasetReader(grasp_dataset), perfect, 0.5, radius)
+    bad = evaluate_grasps(DatasetReader(grasp_dataset), wrong, 0.5, radius)
     for kind in ("suction", "parallel_jaw"):
         if good[kind]["predictions"]:
             assert good[kind]["success_rate"] == 1.0 and good[kind]["per_layer"]["background"] in (-1.0, 1.0)

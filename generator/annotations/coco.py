@@ -128,7 +128,7 @@ def category_record(library: Library, name: str) -> dict:
               **keypoint_schema(library, name), **superquadric_schema(library, name)}
     if template.mesh is not None:
         record["model_source"] = template.mesh.file if template.mesh.file.startswith("ycb:") else Path(template.mesh.file).name
-        record["model_frame_origin_m"] = object_geometry.frame_offset(template)
+        record["model_frame_origin_m"] = library.frame_offset(name)
     return record
 
 

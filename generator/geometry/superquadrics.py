@@ -115,7 +115,7 @@ def duality_scale_factor(eps2: float) -> float:
 
 
 def canonical(sq: Superquadric) -> Superquadric:
-    """One label per shape (rules documented in the README):
+    """One label per shape (rules in docs/labels.md, "Superquadrics"):
 
     1. both exponents are clamped to EPS_RANGE;
     2. duality: when a_x ~ a_y and eps2 > 1, use eps2' = 2 - eps2, turn the frame by pi/4 about z

@@ -1,6 +1,6 @@
 """Grasps as a per-annotation label (an entry of ``generator.annotations.ANNOTATION_LABELS``): the
 candidates of each scene, and per view each annotated object's grasp summary (its annotation's
-``grasps``) with the view's grasp file; ``labelling`` computes them (README, "Grasp labels")."""
+``grasps``) with the view's grasp file; ``labelling`` computes them (docs/labels.md, "Grasps")."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The grasp labels of a scene and of its views, as the pipeline writes them.
 
-Files (README, "Grasp labels"): ``scenes/<id>/grasps.json`` holds every candidate of the scene
+Files (docs/labels.md, "Grasps"): ``scenes/<id>/grasps.json`` holds every candidate of the scene
 in the world frame with its reach and what blocked it; ``scenes/<id>/grasps_<view>.json`` the
 kept grasps of each annotated object projected into that view. ``scene.json`` ``grasps`` and
 each annotation's ``grasps`` carry counts (and the annotation its best few grasps)."""

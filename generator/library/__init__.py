@@ -146,6 +146,12 @@ class Library:
         nominal = self._instance(name, object_geometry.nominal_dimensions(self.template(name)))
         return object_geometry.symmetry_permutations(self.template(name), nominal)
 
+    def frame_offset(self, name: str) -> list[float] | None:
+        """For mesh classes: where the object frame's origin (centre of mass) lies in the mesh file's frame."""
+        if self.template(name).mesh is None:
+            return None
+        return [round(float(c), 9) for c in self._class_mesh(name)[1]]
+
     # memoised and shared: read here, never handed out
 
     def _class_mesh(self, name: str) -> tuple[trimesh.Trimesh, np.ndarray]:

@@ -183,13 +183,6 @@ def mass_kg(template: ObjectTemplate, geometry: Geometry, dimensions: dict[str, 
     return max(geometry.mesh.volume, 1e-6) * 600.0
 
 
-def frame_offset(template: ObjectTemplate) -> list[float] | None:
-    """For mesh classes: where the object frame's origin (centre of mass) lies in the mesh file's frame."""
-    if template.mesh is None:
-        return None
-    return [round(float(c), 9) for c in class_mesh(template)[1]]
-
-
 # --- symmetries and keypoint structure --------------------------------------------------------------
 
 def symmetries(template: ObjectTemplate) -> dict[str, Symmetry]:

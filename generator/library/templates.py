@@ -17,12 +17,11 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 
 from generator.geometry import shapes
 from generator.errors import ConfigError
+from generator.materials import FAMILIES
 from generator.schema import FloatRange, Vector3
 from generator.paths import TEMPLATES_DIR
 
 PATTERNS = ("plain", "mottled", "label", "stripes", "speckled", "wood", "checker", "voronoi", "wave")
-# Principled BSDF families; generator.recipe.FINISHES gives each its physical ranges per instance.
-FAMILIES = ("plastic", "cardboard", "metal", "brushed_metal", "rubber", "fruit", "wood", "clear_plastic", "glass")
 SHIPPED_DIR = TEMPLATES_DIR / "objects"
 # libyaml's parser where PyYAML has it: the same documents, and the shipped templates are read
 # for every resolve (the pure-Python parser takes most of a second for them)
@@ -40,7 +39,7 @@ class MaterialDistribution(BaseModel):
     # second colour of the pattern (label print, stripes, speckles, grain)
     pattern_palette: list[Vector3] = Field(default_factory=lambda: [(0.9, 0.9, 0.9)], min_length=1)
     pattern_scale: FloatRange = (8.0, 12.0)  # pattern frequency in the object's coordinates (per metre / 10)
-    family: Literal[FAMILIES] = "plastic"  # type: ignore[valid-type]  # what the surface is made of
+    family: Literal[tuple(FAMILIES)] = "plastic"  # type: ignore[valid-type]  # what the surface is made of
 
 
 class MeshSource(BaseModel):
