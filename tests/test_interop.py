@@ -18,6 +18,7 @@ import cv2
 import h5py
 import numpy as np
 import pytest
+import yaml
 from pycocotools import mask as mask_utils
 from scipy.spatial.distance import cdist
 
@@ -428,6 +429,9 @@ def _with_sensor_depth(dataset, root):
     from generator.io.images import write_depth_exr
 
     shutil.copytree(dataset, root)
+    config = yaml.safe_load((root / "config.yaml").read_text(encoding="utf-8"))
+    config["sensor"]["depth"]["model"] = "structured_light"
+    (root / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
     coco = read_json(root / "annotations.json")
     sensor = {}
     for image in coco["images"]:
@@ -456,7 +460,8 @@ def test_exports_carry_sensor_depth_and_refuse_it_without(dataset, tmp_path):
     export_bop(tmp_path / "sensed", tmp_path / "bop", depth="sensor")
     export_metagraspnet(tmp_path / "sensed", tmp_path / "mgn", depth="sensor")
     info = read_json(tmp_path / "bop" / "dataset_info.json")
-    assert info["depth_source"] == "sensor" and "simulated depth camera" in info["depth_source_note"]
+    assert info["depth_source"] == "sensor" and "simulated depth camera (sensor.depth.model structured_light)" in \
+        info["depth_source_note"]
     assert read_json(tmp_path / "mgn" / "export_info.json")["depth_source"] == "sensor"
     for image in coco["images"]:
         measured, stem = sensor[image["id"]], f"{image['view_id']:06d}"
