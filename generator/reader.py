@@ -98,9 +98,16 @@ class DatasetReader:
             grouped.setdefault(ann["image_id"], []).append(ann)
         return grouped
 
+    @cached_property
+    def _images_by_scene(self) -> dict[int, list[dict]]:
+        grouped: dict[int, list] = {}
+        for image in self.images:
+            grouped.setdefault(image["scene_id"], []).append(image)
+        return grouped
+
     def scene_ids(self) -> list[int]:
         """The scenes annotations.json has images of, in order."""
-        return sorted({im["scene_id"] for im in self.images})
+        return sorted(self._images_by_scene)
 
     # --- per scene ------------------------------------------------------------------------------
 
@@ -111,8 +118,8 @@ class DatasetReader:
         return self._scenes[scene_id]
 
     def scene_images(self, scene_id: int) -> list[dict]:
-        """The scene's images in annotations.json, in file order."""
-        return [im for im in self.images if im["scene_id"] == scene_id]
+        """The scene's images in annotations.json, in file order (grouped once: an export asks per scene)."""
+        return self._images_by_scene.get(scene_id, [])
 
     def objects(self, scene_id: int) -> dict[int, dict]:
         """Instance id -> recipe entry (template, dimensions, category, material) of each object
