@@ -12,6 +12,7 @@ if TYPE_CHECKING:
     from generator.config import Config
     from generator.library import Library
     from generator.recipe import SceneRecipe
+    from generator.render_device import RenderDevice
 
 
 class SceneError(RuntimeError):
@@ -53,6 +54,7 @@ class RenderedView:
     # sensor.depth.model stereo: the (left, right) infrared pair, linear grey, on the pinhole canvas
     infrared: tuple[np.ndarray, np.ndarray] | None = None
     sensor_seconds: float = 0.0  # rendering the depth sensor's own views
+    render_device: dict | None = None  # RenderDevice.record() of what rendered it; None without Cycles
 
 
 @dataclass
@@ -93,3 +95,7 @@ class Backend(Protocol):
 
     def blender_version(self) -> str:
         """What rendered the views, for the manifest."""
+
+    def render_device(self, requested: str) -> RenderDevice | None:
+        """The device the views will render on for ``render.device`` ``requested``, asked before any
+        work (``ConfigError`` where it cannot be had); None for a backend without Cycles."""

@@ -318,12 +318,16 @@ def _merge(args) -> int:
 def _ray_submit(args) -> int:
     from generator.distributed import DistributedError, run_on_ray
 
-    resolve(load_config(args.config, args.overrides), str(args.config))  # refuse a bad config before any cluster work
+    config = load_config(args.config, args.overrides)
+    resolve(config, str(args.config))  # refuse a bad config before any cluster work
     if args.num_shards < 1:
         raise UsageError(f"--num-shards {args.num_shards}: must be at least 1")
+    # Only gpu asks Ray for one: this machine cannot know what auto finds on the workers, and
+    # reserving a GPU for auto would leave CPU-only nodes idle. Each shard's generate probes its node.
+    gpus = 1 if config.render.device == "gpu" else 0
     try:
         dirs = run_on_ray(args.config, args.out, args.num_shards, address=args.address, retries=args.retries,
-                          cpus_per_shard=args.cpus_per_shard, overrides=args.overrides,
+                          cpus_per_shard=args.cpus_per_shard, overrides=args.overrides, gpus_per_shard=gpus,
                           on_done=lambda d: print(f"shard done: {d}", flush=True))
     except DistributedError as exc:
         raise UsageError(str(exc)) from None

@@ -359,6 +359,10 @@ class RenderConfig(Section):
     light_tree: bool = Field(False, description="Cycles light tree (costs time with few lights)")
     tile_size: int = Field(2048, ge=8, le=8192, description="render tile size in pixels")
     threads: int = Field(0, ge=0, le=1024, description="CPU threads; 0 = all cores")
+    device: Literal["auto", "cpu", "gpu"] = Field(
+        "auto", description="Cycles device: auto = a GPU when Cycles lists one (OptiX, then CUDA, HIP, oneAPI, Metal), "
+                            "else the CPU; gpu = refused where there is none; cpu. Noise differs between devices",
+        exclude_if=lambda device: device == "auto")  # unset, saved configs and run records stay as they were
     random_textures: bool = Field(False, description="domain randomisation: random two-colour procedural textures "
                                                      "(noise, stripes, checker, cells, waves) on the bin, the table "
                                                      "and the distractors")

@@ -82,8 +82,14 @@ def _merge_into(staging: Path, shard_dirs: list[Path]) -> dict:
     files = {scene_id: owner[scene_id].scene_files(scene_id) for scene_id in sorted(owner)}  # all checked first
 
     merged_shard = dataset_files.Shard(0, 1)
-    dataset_files.init_dataset_dir(staging, dataset_files.run_record(first["config"], merged_shard,
-                                                                     first["binsynth_version"]))
+    # shards may render on different machines (render.device auto): the device when they agree, else
+    # each distinct one (images[] says which rendered each view)
+    devices = []
+    for run in runs:
+        if run.get("render_device") is not None and run["render_device"] not in devices:
+            devices.append(run["render_device"])
+    dataset_files.init_dataset_dir(staging, dataset_files.run_record(
+        first["config"], merged_shard, first["binsynth_version"], devices[0] if len(devices) == 1 else devices or None))
     for scene_id, scene_files in files.items():
         _link_or_copy(scene_files, staging / dataset_files.SCENES / dataset_files.scene_dir_name(scene_id))
     shutil.copy2(shards[0].file(dataset_files.CONFIG), staging / dataset_files.CONFIG)

@@ -33,8 +33,10 @@ def _run_shard(command: list[str]) -> str:
 
 
 def run_on_ray(config: Path, out_root: Path, num_shards: int, *, address: str | None, retries: int,
-               cpus_per_shard: float, overrides: list[str], on_done=None) -> list[Path]:
-    """Run every shard as a Ray task; returns the shard directories (``out_root/shard_<i>``)."""
+               cpus_per_shard: float, overrides: list[str], gpus_per_shard: float = 0,
+               on_done=None) -> list[Path]:
+    """Run every shard as a Ray task, on a node with ``gpus_per_shard`` GPUs free for it; returns the
+    shard directories (``out_root/shard_<i>``)."""
     try:
         import ray
     except ImportError:
@@ -45,7 +47,8 @@ def run_on_ray(config: Path, out_root: Path, num_shards: int, *, address: str | 
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(num_cpus=cpus_per_shard, max_retries=retries, retry_exceptions=True)(_run_shard)
+        task = ray.remote(num_cpus=cpus_per_shard, num_gpus=gpus_per_shard, max_retries=retries,
+                          retry_exceptions=True)(_run_shard)
         dirs = [out_root / f"shard_{i:04d}" for i in range(num_shards)]
         pending = {task.remote(shard_command(config, d, i, num_shards, overrides)): d for i, d in enumerate(dirs)}
         failures = []

@@ -154,7 +154,7 @@ def _write_view(scene_dir: Path, recipe: SceneRecipe, geometry: tuple, rendered:
                         view.T_cam_from_world, config.dataset.min_visible_pixels, config.labels, dist)
     files = dataset_files.view_files(recipe.scene_id, view.view_id, DEPTH_SENSORS[config.sensor.depth.model].view_files)
     image = coco.image_record(recipe, view, files, labels, rendered.exposure_ev, config.camera.view_transform,
-                              config.sensor, _infrared_camera(rendered, view))
+                              config.sensor, _infrared_camera(rendered, view), rendered.render_device)
     annotated = {o.visible.instance_id: coco.annotation_id(image["id"], o.visible.instance_id) for o in labels.objects}
     fields, label_files = annotation_labels.label_view(label_states, annotation_labels.ViewInputs(
         recipe, view, image["id"], annotated, labels, rendered, config, dist))
@@ -294,9 +294,10 @@ def generate(config: Config, library: Library, out_dir: Path, *, backend: Backen
         from generator import workers as worker_pool
 
         worker_pool.check_backend(backend)
+    device = backend.render_device(config.render.device)  # a GPU that is not there: refused before any output
     times = StageTimes()
     start = time.perf_counter()
-    run = dataset_files.run_record(config.to_dict(), shard, generator.__version__)
+    run = dataset_files.run_record(config.to_dict(), shard, generator.__version__, device and device.run_record())
     with dataset_files.dataset_output_dir(out_dir, overwrite, run) as target:
         atomic.write_text(target / dataset_files.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
         scene_ids = shard.scene_ids(config.dataset.scenes)
@@ -328,7 +329,8 @@ def generate_open_scene(config: Config, library: Library, recipe: SceneRecipe, s
     out_dir = Path(out_dir)
     times = StageTimes()
     shard = dataset_files.Shard(0, 1)
-    run = dataset_files.run_record(config.to_dict(), shard, generator.__version__)
+    device = backend.render_device(config.render.device)
+    run = dataset_files.run_record(config.to_dict(), shard, generator.__version__, device and device.run_record())
     with dataset_files.dataset_output_dir(out_dir, overwrite, run) as target:
         atomic.write_text(target / dataset_files.CONFIG, yaml.safe_dump(config.to_dict(), sort_keys=False))
         with tempfile.TemporaryDirectory(prefix="binsynth-") as scratch:

@@ -12,6 +12,9 @@
 #SBATCH --mem=8G
 #SBATCH --time=04:00:00
 #SBATCH --requeue
+# A config with render.device gpu (docs/config.md) needs one GPU per task: remove one '#' below.
+# (auto takes a GPU where the node has one, else the CPU; gpu on a node without one exits 2 at once.)
+##SBATCH --gres=gpu:1
 set -euo pipefail
 config=${1:?config file}
 out_root=${2:?shared output root}

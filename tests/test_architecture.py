@@ -226,6 +226,9 @@ class FlatBackend:
     def blender_version(self) -> str:
         return "none (flat test backend)"
 
+    def render_device(self, requested: str) -> None:
+        return None  # no Cycles
+
 
 def test_the_pipeline_runs_on_a_backend_without_blender(tmp_path):
     from pycocotools import mask as mask_utils

@@ -29,9 +29,10 @@ def annotation_id(image: int, instance_id: int) -> int:
 
 def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels: ViewLabels,
                  exposure_ev: float, view_transform: str, sensor: SensorConfig,
-                 infrared_camera: tuple | None = None) -> dict:
+                 infrared_camera: tuple | None = None, render_device: dict | None = None) -> dict:
     """``files``: the view's (``dataset_files.view_files``); ``infrared_camera``: (K, width, height) of
-    the rectified infrared pair of a depth sensor that needs one."""
+    the rectified infrared pair of a depth sensor that needs one; ``render_device``: what rendered
+    it (``RenderDevice.record()``, None for a backend without Cycles)."""
     intr = view.intrinsics
     depth_sensor = DEPTH_SENSORS[sensor.depth.model]
     img = image_id(recipe.scene_id, view.view_id)
@@ -48,6 +49,7 @@ def image_record(recipe: SceneRecipe, view: View, files: dict[str, str], labels:
         "height": intr.height,
         "scene_id": recipe.scene_id,
         "view_id": view.view_id,
+        "render_device": render_device,
         "camera": {
             "K": rounded(intr.K),
             "dist": rounded(sensor.rgb.distortion),  # k1 k2 p1 p2 k3 (OpenCV): the image and every label went through it

@@ -13,11 +13,12 @@ import bpy
 import numpy as np
 import trimesh
 
-from generator.blender import compat, physics, render, scene as scene_build, stereo
+from generator.blender import compat, devices, physics, render, scene as scene_build, stereo
 from generator.config import Config
 from generator.geometry.lens import lens_for
 from generator.library import Library
 from generator.recipe import SceneRecipe, redrop_spawn
+from generator.render_device import RenderDevice
 from generator.backend import PhysicsResult, RemovedObject, RenderedView, SceneError, UnsettledScene
 from generator.sensors import DEPTH_SENSORS
 
@@ -249,6 +250,7 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
     depth sensor that needs them each view's infrared pair follows its colour render."""
     with compat.silenced_output():
         render.configure_cycles(scene, config.render, seed=recipe.scene_id)
+    device = devices.select(config.render.device).record()  # the choice configure_cycles applied (cached)
     # With lens distortion the camera renders the wider pinhole the distorted image is remapped from.
     lens = lens_for(recipe.views[0].intrinsics, config.sensor.rgb.distortion)
     rendered = lens.ideal if lens else recipe.views[0].intrinsics
@@ -266,8 +268,13 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
             result.infrared = stereo.render_ir_pair(scene, camera, view, config.sensor.depth, scratch_dir,
                                                     recipe.seed)
             result.sensor_seconds = time.perf_counter() - start
+        result.render_device = device
         yield result
 
 
 def blender_version() -> str:
     return compat.BLENDER_VERSION_STRING
+
+
+def render_device(requested: str) -> RenderDevice:
+    return devices.select(requested)

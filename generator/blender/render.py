@@ -11,7 +11,7 @@ import numpy as np
 from mathutils import Matrix
 
 from generator import exposure
-from generator.blender import compat
+from generator.blender import compat, devices
 from generator.blender.scene import CAMERA_LIGHT
 from generator.geometry.camera import T_CV_FROM_BLENDER, Intrinsics, blender_camera_params
 from generator.config import CameraConfig, RenderConfig
@@ -29,7 +29,7 @@ VIEW_TRANSFORMS = {"standard": "Standard", "agx": "AgX"}  # camera.view_transfor
 def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
-    cycles.device = "CPU"
+    devices.apply(scene, devices.select(cfg.device))
     cycles.samples = cfg.samples
     cycles.use_adaptive_sampling = cfg.adaptive_threshold > 0
     if cfg.adaptive_threshold > 0:

@@ -14,6 +14,7 @@ from typing import Iterator, Mapping
 from generator.errors import DatasetError, OutputError
 from generator.io import atomic
 from generator.io.jsonfile import read_json
+from generator.render_device import CPU
 
 MARKER = ".binsynth-dataset"
 RUN = "run.json"
@@ -213,9 +214,21 @@ class Shard:
         return f"{self.index}/{self.count}"
 
 
-def run_record(config: dict, shard: Shard, version: str) -> dict:
-    """What makes two runs the same run: an interrupted one may be finished only by its twin."""
-    return {"config": config, "shard": shard.text(), "binsynth_version": version}
+def run_record(config: dict, shard: Shard, version: str, render_device: dict | list | None = None) -> dict:
+    """What makes two runs the same run: an interrupted one may be finished only by its twin, on the
+    same render device (``RenderDevice.run_record()``; a merge of shards rendered on different ones
+    lists them), as another device's noise differs. None: a backend without Cycles."""
+    return {"config": config, "shard": shard.text(), "binsynth_version": version,
+            **({"render_device": render_device} if render_device is not None else {})}
+
+
+def same_run(stored: dict | None, run: dict) -> bool:
+    """``stored`` (a dataset's run record) is ``run``; a record without a render device is a CPU run,
+    as every run was before render.device (and a backend without Cycles)."""
+    def device(record: dict):
+        return record.get("render_device", CPU.run_record())
+
+    return stored is not None and {**stored, "render_device": device(stored)} == {**run, "render_device": device(run)}
 
 
 def scene_record_name(scene_id: int) -> str:
@@ -277,11 +290,11 @@ def dataset_output_dir(out: Path, overwrite: bool, run: dict, reads=()) -> Itera
                 raise OutputError(f"output directory {out} is not empty; choose another or pass --overwrite")
             if overwrite:
                 target = _sibling(out, "new")
-                if target.is_symlink() or not target.is_dir() or read_run(target) != run:
+                if target.is_symlink() or not target.is_dir() or not same_run(read_run(target), run):
                     _remove(target)  # an earlier replacement of another run (one of this run is resumed)
-            elif read_run(out) != run:
+            elif not same_run(read_run(out), run):
                 raise OutputError(f"output directory {out} holds a dataset of another config, shard or binsynth "
-                                  f"version; choose another or pass --overwrite")
+                                  f"version, or rendered on another device; choose another or pass --overwrite")
         init_dataset_dir(target, run)
         yield target
         if target != out:
