@@ -23,7 +23,7 @@ def _refresh(preferences) -> None:
 
 
 @functools.cache
-def _listed() -> tuple[tuple[str, str], ...]:
+def listed_gpus() -> tuple[tuple[str, str], ...]:
     """(backend, name) of every GPU Cycles lists; the hardware does not change while a process runs."""
     preferences = _preferences()
     _refresh(preferences)
@@ -36,7 +36,7 @@ def select(requested: str) -> RenderDevice:
     """The device ``render.device`` ``requested`` renders on here (``ConfigError`` for a gpu there is not)."""
     if requested == "cpu":  # never touch the GPU drivers of a machine told to use the CPU
         return CPU
-    return choose(requested, _listed())
+    return choose(requested, listed_gpus())
 
 
 def apply(scene, device: RenderDevice) -> None:
