@@ -59,6 +59,9 @@ SWEEP = [
     {"samples": 8, "denoise_prefilter": "fast"},
     {"samples": 8, "light_tree": True},
     {"samples": 8, "denoiser": "none"},
+    {"samples": 10, "max_bounces": 4},
+    {"samples": 10, "caustics": False},
+    {"samples": 10, "clamp_indirect": 0.0},
 ]
 # The reference's bounce limits: generous, so that a preset's (or BlenderProc's) limits count as error.
 REFERENCE_BOUNCES = {"max_bounces": 32, "diffuse_bounces": 16, "glossy_bounces": 16, "transmission_bounces": 32,
