@@ -74,7 +74,6 @@ HD = {"width": 1280, "height": 720}  # MetaGraspNet's resolution
 STATUS_STAGES = [
     ("Importance map", "world_importance_map"),
     ("Computing distribution", "world_importance_map"),
-    ("Denoising", "denoising"),
     ("Sample ", "path_tracing"),
     ("Loading render kernels", "kernels_and_shaders"),
     ("Loading denoising kernels", "kernels_and_shaders"),
@@ -97,6 +96,7 @@ class RenderProfile:
         self.views: list[dict] = []
         self._events: list[tuple[float, str]] = []
         self._installed: list[tuple[object, str, object]] = []
+        self._in_view = False
 
     def __enter__(self):
         import bpy
@@ -131,19 +131,30 @@ class RenderProfile:
                 try:
                     return original(*args, **kwargs)
                 finally:
-                    view = self.views[-1]
-                    view[stage] = view.get(stage, 0.0) + time.perf_counter() - start
+                    self._add({stage: time.perf_counter() - start})
             return timed
         return make
+
+    def _add(self, stages: dict) -> None:
+        """Into the current view; a render or read-back after it (a depth sensor's infrared pair,
+        rendered by the backend after render_view) counts as that view's sensor_renders."""
+        view = self.views[-1]
+        if not self._in_view:
+            stages = {"sensor_renders": sum(stages.values())}
+        for stage, seconds in stages.items():
+            view[stage] = view.get(stage, 0.0) + seconds
 
     def _timed_view(self, original):
         def timed(*args, **kwargs):
             self.views.append({})
-            rendered = original(*args, **kwargs)
+            self._in_view = True
+            try:
+                rendered = original(*args, **kwargs)
+            finally:
+                self._in_view = False
             view = self.views[-1]
             view["python_other"] = rendered.render_seconds - sum(view.values())
             view["total"] = rendered.render_seconds
-            view["sensor_renders"] = rendered.sensor_seconds
             return rendered
         return timed
 
@@ -153,7 +164,6 @@ class RenderProfile:
             start = time.perf_counter()
             original(*args, **kwargs)
             end = time.perf_counter()
-            view = self.views[-1]
             stages = {"blender_before_cycles": (self._events[0][0] if self._events else end) - start}
             saving = 0.0
             for (at, status), (until, _) in zip(self._events, self._events[1:] + [(end, "")]):
@@ -162,11 +172,11 @@ class RenderProfile:
                 found = SAVING.search(status)
                 if found:
                     saving = 60 * float(found.group(1) or 0) + float(found.group(2))
-            # Blender's final status line reports the EXR write; it happens after that line is shown
+            # Blender writes the EXR after Cycles' "Finished" and then shows the write's time in its
+            # last status: that time moves out of the "Finished" span
             stages["cycles_other"] = stages.get("cycles_other", 0.0) - saving
             stages["exr_write"] = saving
-            for stage, seconds in stages.items():
-                view[stage] = view.get(stage, 0.0) + seconds
+            self._add(stages)
         return timed
 
     def report(self, last: int | None = None) -> list[dict]:
