@@ -118,6 +118,7 @@ class RenderProfile:
         bpy.app.handlers.render_stats.remove(self._handler)
         for module, name, original in reversed(self._installed):
             setattr(module, name, original)
+        self._installed.clear()
 
     def _wrap(self, module, name, make):
         original = getattr(module, name)
