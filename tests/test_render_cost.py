@@ -39,10 +39,10 @@ def world_scene():
     return scene
 
 
-def test_world_importance_map_at_the_hdri_resolution_keeps_the_world_light(world_scene, tmp_path):
+def test_world_importance_map_at_twice_the_hdri_width_keeps_the_world_light(world_scene, tmp_path):
     world = world_scene.world
     image = next(node.image for node in world.node_tree.nodes if node.type == "TEX_ENVIRONMENT")
-    assert (world.cycles.sampling_method, world.cycles.sample_map_resolution) == ("MANUAL", image.size[0])
+    assert (world.cycles.sampling_method, world.cycles.sample_map_resolution) == ("MANUAL", 2 * image.size[0])
     ours = _world_lit_plane(tmp_path)
     world.cycles.sampling_method = "AUTOMATIC"  # Cycles' own choice: the independent estimate
     automatic = _world_lit_plane(tmp_path)

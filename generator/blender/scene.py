@@ -321,11 +321,11 @@ def build_lighting(lighting: Lighting) -> None:
     background.inputs["Strength"].default_value = lighting.hdri_strength * scale
     env = nodes.new("ShaderNodeTexEnvironment")
     env.image = bpy.data.images.load(compat.studio_world_hdri_path(lighting.hdri), check_existing=True)
-    # Cycles' automatic importance map is built at several times the HDRI's own resolution: on 5.0.1
-    # that took 2.2 s of a first view on 2 cores (0.15 s at the image's 1024 x 512), detail the image
-    # does not hold. The map only steers sampling; the image's expectation is the same.
+    # Cycles' automatic importance map renders like a manual one at 4x the HDRI's width (4096 for the
+    # bundled 1024 x 512): 2.2 s of a scene's first view on 2 cores (5.0.1), 0.55 s at 2x. The map
+    # steers sampling only; on bench view 0 it gave 43.2 dB at 2x, 43.1 automatic, 42.7 at 1x.
     world.cycles.sampling_method = "MANUAL"
-    world.cycles.sample_map_resolution = env.image.size[0]
+    world.cycles.sample_map_resolution = 2 * env.image.size[0]
     mapping = nodes.new("ShaderNodeMapping")
     mapping.inputs["Rotation"].default_value = (0.0, 0.0, lighting.hdri_rotation_rad)
     coords = nodes.new("ShaderNodeTexCoord")
