@@ -47,5 +47,17 @@ addon: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_generate.py
 
+# BlenderProc 2.8's bin recipe on the pip bpy 4.2, for issue 30's per-view ratio: its own environment,
+# which no test and no CI job uses.
+.PHONY: bench-blenderproc
+.venv-blenderproc/.installed: bench/requirements-blenderproc.txt
+	$(PYTHON) -m venv .venv-blenderproc
+	.venv-blenderproc/bin/pip install --quiet --upgrade pip==24.3.1
+	.venv-blenderproc/bin/pip install --quiet -r bench/requirements-blenderproc.txt
+	touch $@
+
+bench-blenderproc: .venv-blenderproc/.installed
+	.venv-blenderproc/bin/python bench/bench_blenderproc.py
+
 clean:
 	rm -rf $(VENV) $(VENV45) demo_output dist
