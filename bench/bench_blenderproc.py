@@ -17,7 +17,7 @@ Runs only in the bench environment (bpy 4.2.0, blenderproc 2.8.0), never in .ven
 
     make bench-blenderproc
     .venv-blenderproc/bin/python bench/bench_blenderproc.py [--views 3] [--seed 2024] [--default-settings]
-        [--cpu] [--width 640 --height 480] [--frames DIR] [--out bench/results/blenderproc.json]
+        [--cpu] [--width 640 --height 480] [--hdf5 DIR] [--out bench/results/blenderproc.json]
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 from bench_output import emit
 from blenderproc_settings import DEFAULT, RECIPE, RENDER, COMPOSITOR_DENOISE, VIEW_TRANSFORM, mismatches
 
-API_MODULES = ("camera", "material", "math", "object", "renderer", "sampler", "types", "utility")
+API_MODULES = ("camera", "material", "math", "object", "renderer", "sampler", "types", "utility", "writer")
 SHAPES = ("CUBE", "CYLINDER", "SPHERE", "CONE")
 BIN_INNER_M = (0.40, 0.30, 0.15)  # length, width, height
 WALL_M = 0.01
@@ -54,7 +54,7 @@ def import_blenderproc(frames_dir: str):
     import blenderproc as bproc
     from blenderproc.python.utility.SetupUtility import SetupUtility
 
-    SetupUtility.setup_utility_paths(frames_dir)  # where render() writes the frames it reads back
+    SetupUtility.setup_utility_paths(frames_dir)  # where render() writes the frames it reads back and deletes
     for name in API_MODULES:
         setattr(bproc, name, importlib.import_module(f"blenderproc.api.{name}"))
     return bproc
@@ -190,13 +190,14 @@ def main() -> int:
     parser.add_argument("--default-settings", action="store_true",
                         help="DefaultConfig's sampling (1024 samples, adaptive 0.01), one view")
     parser.add_argument("--cpu", action="store_true", help="render on the CPU even where Cycles lists a GPU")
-    parser.add_argument("--frames", type=Path, help="keep the frames BlenderProc writes (PNG, depth EXR) here")
+    parser.add_argument("--hdf5", type=Path, help="write each view's colours and depth here with "
+                        "bproc.writer.write_hdf5, as BlenderProc users do (not timed)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     if args.views < 1 or args.objects < 1 or args.width < 1 or args.height < 1:
         parser.error("--views, --objects, --width and --height must be at least 1")
     with tempfile.TemporaryDirectory(prefix="bench-blenderproc-") as scratch:
-        return run(args, str(args.frames.resolve()) if args.frames else scratch)
+        return run(args, scratch)
 
 
 def run(args: argparse.Namespace, frames_dir: str) -> int:
@@ -222,7 +223,7 @@ def run(args: argparse.Namespace, frames_dir: str) -> int:
     objects = add_objects(bproc, args.objects)
     light = bproc.types.Light(light_type="AREA")
     light.set_location([0.1, -0.1, 1.2])
-    light.set_energy(150)
+    light.set_energy(50)
     t0 = time.perf_counter()
     place_above_bin(bproc, objects)
     placement_s = time.perf_counter() - t0
@@ -246,6 +247,8 @@ def run(args: argparse.Namespace, frames_dir: str) -> int:
             print(f"bench_blenderproc: render returned {colors.shape} colours and {depth.shape} depth, "
                   f"expected {args.height}x{args.width}", file=sys.stderr)
             return 1
+        if args.hdf5:
+            bproc.writer.write_hdf5(str(args.hdf5), data, append_to_existing_output=True)
 
     in_effect = settings_in_effect(bpy, tables)
     wrong = settings_mismatches(bpy, tables, in_effect)
