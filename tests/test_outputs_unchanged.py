@@ -4,8 +4,9 @@ and MetaGraspNet exports, each made in a fresh process, hold the bytes recorded 
 tests/data/flat_dataset_digests.json.
 
 The digests were first written by the code before issue 25's restructure (commit 2895a0e), which
-left them unchanged; they were rewritten once since, on purpose, by issues 26-28 (the exports' lens,
-visibility and MetaGraspNet fields, exact jaw contacts, collisions against the drawn meshes). A
+left them unchanged; they were rewritten since, on purpose, by issues 26-28 (the exports' lens,
+visibility and MetaGraspNet fields, exact jaw contacts, collisions against the drawn meshes) and by
+issue 30 (each image record says what rendered it: `render_device`, null on this backend). A
 change that alters outputs on purpose regenerates them (run `_digests` below from a shell) and says
 so in its commit."""
 
