@@ -8,6 +8,7 @@ import io
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
@@ -156,14 +157,28 @@ def test_objects_rest_inside_the_bin_without_floating_or_interpenetrating(any_da
             samples = np.vstack([vertices, mesh.sample(300, seed=instance_id)])
             near = [m for i, m in meshes.items() if i != instance_id
                     and np.all(m.bounds[0] < mesh.bounds[1] + 0.01) and np.all(mesh.bounds[0] < m.bounds[1] + 0.01)]
-            # signed distances (> 0 inside) of this object's points to each body it may touch, computed once
-            distances = [trimesh.proximity.signed_distance(other, samples) for other in [container] + near]
+            # (depth inside, distance to the surface) of this object's points against each body it may touch
+            contacts = [depth_and_gap(other, samples, reach=0.003) for other in [container] + near]
             # no interpenetration: no point of this object lies more than 3 mm inside another body
-            depth_inside = max(float(d.max()) for d in distances)
+            depth_inside = max(depth for depth, _ in contacts)
             assert depth_inside < 0.003, (scene["scene_id"], instance_id, depth_inside)
             # no floating: something touches it (within 2 mm) — the bin or another object
-            gap = min(float(np.abs(d).min()) for d in distances)
+            gap = min(gap for _, gap in contacts)
             assert gap < 0.002, (scene["scene_id"], instance_id, gap)
+
+
+def depth_and_gap(body: trimesh.Trimesh, points: np.ndarray, reach: float) -> tuple[float, float]:
+    """The deepest of ``points`` inside ``body`` and the smallest distance of one to its surface, both exact
+    up to ``reach``; beyond it they are lower bounds. trimesh's signed distance is slow for points far from
+    a 16k-face scan, and only near ones decide: no surface point is nearer to a point than its nearest
+    vertex less the longest edge."""
+    lower = cKDTree(body.vertices).query(points)[0] - body.edges_unique_length.max()
+    near = lower <= reach
+    signed = trimesh.proximity.signed_distance(body, points[near]) if near.any() else np.empty(0)  # > 0 inside
+    far_inside = body.contains(points[~near]) if (~near).any() else np.zeros(0, bool)
+    depth = float(np.max(np.concatenate([signed, lower[~near][far_inside]]), initial=-np.inf))
+    gap = float(np.abs(signed).min()) if len(signed) else float(lower.min())
+    return depth, gap
 
 
 def test_same_config_and_seed_give_identical_labels_across_processes(dataset, dataset_via_cli):
