@@ -184,9 +184,10 @@ def test_overwrite_through_a_symlink_and_a_linked_partial_scene_touch_nothing_ou
 def test_a_full_disk_keeps_every_finished_scene_and_ends_in_one_line(tmp_path):
     """RLIMIT_FSIZE just below the size annotations.json needs: the run fails when it writes that
     file, or earlier in a render (a per-file limit also bounds Blender's scratch files)."""
-    # enough scenes that annotations.json outgrows Blender's scratch EXR of one view
-    small = {**SMALL, "dataset": {**SMALL["dataset"], "scenes": 10, "min_visible_pixels": 2},
-             "camera": {**SMALL["camera"], "width": 32, "height": 24}}
+    # enough scenes that annotations.json outgrows every file written before it (scene.json, Blender's
+    # scratch EXR of one view)
+    small = {**SMALL, "dataset": {**SMALL["dataset"], "scenes": 4, "min_visible_pixels": 2},
+             "camera": {**SMALL["camera"], "width": 16, "height": 12}}
     config = tmp_path / "small.yaml"
     config.write_text(yaml.safe_dump(small), encoding="utf-8")
     complete = tmp_path / "complete"
