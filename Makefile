@@ -34,12 +34,17 @@ demo: $(STAMP)
 test: $(STAMP) $(STAMP45)
 	$(MAKE) --no-print-directory --jobs=2 --output-sync=target test50 test45
 
-test50: $(STAMP)
-	$(VENV)/bin/python -m pytest --basetemp=$(TEST_TMP)-blender50
+# The tests marked pure use no Blender (tests/test_architecture.py checks it), and those marked one_wheel
+# check what no Blender version changes: one run of them is enough. Most run with the 5.0 suite; the
+# superquadric fits (pure, a third of the pure tests' time) with the 4.5 one, so the suites take about as long.
+PURE_ON_45 := tests/test_superquadrics.py
 
-# The tests marked pure use no Blender (tests/test_architecture.py checks it): one run of them is enough.
+test50: $(STAMP)
+	$(VENV)/bin/python -m pytest --basetemp=$(TEST_TMP)-blender50 --ignore=$(PURE_ON_45)
+
 test45: $(STAMP45)
-	$(VENV45)/bin/python -m pytest --basetemp=$(TEST_TMP)-blender45 -m "not pure"
+	$(VENV45)/bin/python -m pytest --basetemp=$(TEST_TMP)-blender45 -m "not pure and not one_wheel" --ignore=$(PURE_ON_45)
+	$(VENV45)/bin/python -m pytest --basetemp=$(TEST_TMP)-blender45-pure $(PURE_ON_45)
 
 addon: $(STAMP)
 	$(VENV)/bin/python scripts/build_extension.py

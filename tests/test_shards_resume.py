@@ -170,6 +170,8 @@ def test_two_workers_give_the_same_dataset_as_one(tmp_path, small_config, single
     assert read_json(out / "manifest.json")["blender_version"] == bpy.app.version_string  # the workers' Blender
 
 
+# Ray's scheduling and the merge are the same on either wheel; each shard is a `generate`, tested on both.
+@pytest.mark.one_wheel
 def test_ray_runs_shards_on_a_local_instance_and_merges_them(tmp_path, small_config, single_run):
     merged = tmp_path / "merged"
     result = cli("ray-submit", "--config", small_config, "--out", tmp_path / "shards", "--num-shards", "2",
