@@ -312,6 +312,8 @@ def test_a_random_config_either_fails_in_one_line_or_gives_a_valid_dataset(tmp_p
 DAMAGE = st.sampled_from(["flip", "truncate", "delete", "empty"])
 
 
+# The reading commands are pure Python: a damaged dataset reads the same whichever Blender made it.
+@pytest.mark.one_wheel
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_damaged_datasets_never_crash_a_command(small_dataset, tmp_path, data):

@@ -308,6 +308,7 @@ def _damaged_case(flat_dataset: Path, data, command) -> None:
             assert sorted(p.name for p in folder.iterdir()) == ["dataset", "outside", "predictions.json"], damage
 
 
+@pytest.mark.one_wheel  # validate of a Blender-free dataset: nothing in it depends on Blender's version
 @bounded(30)
 @given(data=st.data())
 def test_validate_of_a_randomly_damaged_dataset(flat_dataset, data):
