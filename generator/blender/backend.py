@@ -249,8 +249,7 @@ def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -
     """Render the recipe's views one by one (persistent data keeps the scene between them); with a
     depth sensor that needs them each view's infrared pair follows its colour render."""
     with compat.silenced_output():
-        render.configure_cycles(scene, config.render, seed=recipe.scene_id)
-    device = devices.select(config.render.device).record()  # the choice configure_cycles applied (cached)
+        device = render.configure_cycles(scene, config.render, seed=recipe.scene_id).record()
     # With lens distortion the camera renders the wider pinhole the distorted image is remapped from.
     lens = lens_for(recipe.views[0].intrinsics, config.sensor.rgb.distortion)
     rendered = lens.ideal if lens else recipe.views[0].intrinsics

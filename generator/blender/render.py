@@ -19,6 +19,7 @@ from generator.sensors.rgb import RgbSensorConfig
 from generator.geometry.lens import Lens
 from generator.recipe import BinParams, View
 from generator.backend import PinholeView, RenderedView, SceneError
+from generator.render_device import RenderDevice
 from generator.sensors import rgb as rgb_sensor_model
 
 _GUIDES = {"none": "RGB", "albedo": "RGB_ALBEDO", "albedo_normal": "RGB_ALBEDO_NORMAL"}
@@ -26,10 +27,12 @@ BACKGROUND_DEPTH = 1e9  # Cycles writes ~1e10 where a ray hits nothing
 VIEW_TRANSFORMS = {"standard": "Standard", "agx": "AgX"}  # camera.view_transform -> Blender's name
 
 
-def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
+def configure_cycles(scene, cfg: RenderConfig, seed: int) -> RenderDevice:
+    """Set Cycles up for ``cfg``; returns the device it renders on."""
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
-    devices.apply(scene, devices.select(cfg.device))
+    device = devices.select(cfg.device)
+    devices.apply(scene, device)
     cycles.samples = cfg.samples
     cycles.use_adaptive_sampling = cfg.adaptive_threshold > 0
     if cfg.adaptive_threshold > 0:
@@ -62,6 +65,7 @@ def configure_cycles(scene, cfg: RenderConfig, seed: int) -> None:
     layer.use_pass_z = True
     layer.use_pass_object_index = True
     compat.set_multilayer_exr_output(scene.render.image_settings)
+    return device
 
 
 RENDER_CAMERA = "binsynth_render_camera"
