@@ -70,6 +70,9 @@ class PhysicsResult:
     # per wave: {wave, objects, frames (all frames simulated, re-drops included), settled, redrops, substeps}
     waves: list[dict]
     seconds: float
+    # deformable objects kept: instance_id -> (V, 3) world-space vertices of the settled sheet, in
+    # the vertex order of ``Library.mesh(template, dimensions)``; their ``poses`` entry is identity
+    deformed: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass

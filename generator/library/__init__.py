@@ -135,6 +135,9 @@ class Library:
         fit = self.class_fit(name) if template.mesh is not None else None
         return object_geometry.superquadric_parts(self._instance(name, dimensions), dimensions, fit)
 
+    def is_deformable(self, name: str) -> bool:
+        return self.template(name).kind == "deformable"
+
     def mass_kg(self, name: str, dimensions: dict[str, float]) -> float:
         return object_geometry.mass_kg(self.template(name), self._instance(name, dimensions), dimensions)
 

@@ -60,6 +60,19 @@ class Symmetry(Section):
         return axis
 
 
+class ClothParams(Section):
+    """How a deformable item's sheet behaves in Blender's cloth solver (its spring stiffnesses, the
+    friction of its collisions, and for a closed bag the internal pressure that keeps it padded).
+    Mass is the template's ``mass_kg`` (the whole item), spread over the sheet's vertices."""
+    tension_stiffness: float = Field(15.0, gt=0, le=10000)
+    compression_stiffness: float = Field(15.0, gt=0, le=10000)
+    shear_stiffness: float = Field(5.0, ge=0, le=10000)
+    bending_stiffness: float = Field(0.5, ge=0, le=10000)
+    friction: float = Field(5.0, ge=0, le=80, description="Blender's cloth collision friction")
+    pressure: float = Field(0.0, ge=0, le=10000, description="closed bags: uniform pressure force; 0: none")
+    thickness_m: float = Field(0.002, gt=0, le=0.05, description="collision distance of the sheet")
+
+
 class ObjectTemplate(Section):
     name: str
     category_id: int = Field(ge=1)
@@ -78,6 +91,9 @@ class ObjectTemplate(Section):
     # mesh templates only: a mesh of the same object in the same frame drawn in place of ``mesh``
     # (a textured scan); physics, collision and every label keep using ``mesh``
     render_mesh: MeshSource | None = None
+    # deformable: a sheet (a bag's film, a cloth) simulated by Blender's cloth solver, with ``cloth``
+    kind: Literal["rigid", "deformable"] = "rigid"
+    cloth: ClothParams = Field(default_factory=ClothParams)
     _source_dir: Path = PrivateAttr(default=SHIPPED_DIR)
 
     @model_validator(mode="after")
