@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_output import emit
+from bench_output import cpu_seconds, emit
 from blenderproc_settings import DEFAULT, RECIPE, RENDER, COMPOSITOR_DENOISE, VIEW_TRANSFORM, mismatches
 
 API_MODULES = ("camera", "material", "math", "object", "renderer", "sampler", "types", "utility", "writer")
@@ -236,12 +236,13 @@ def run(args: argparse.Namespace, frames_dir: str) -> int:
     for pose in camera_poses(bproc, objects, views):
         bproc.camera.add_camera_pose(pose)
     setup_s = time.perf_counter() - started
-    view_s = []
+    view_s, view_cpu_s = [], []
     for frame in range(views):
         bproc.utility.set_keyframe_render_interval(frame_start=frame, frame_end=frame + 1)
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), cpu_seconds()
         data = bproc.renderer.render()
         view_s.append(time.perf_counter() - t0)
+        view_cpu_s.append(cpu_seconds() - cpu0)
         colors, depth = data["colors"][0], data["depth"][0]
         if colors.shape[:2] != (args.height, args.width) or depth.shape != (args.height, args.width):
             print(f"bench_blenderproc: render returned {colors.shape} colours and {depth.shape} depth, "
@@ -267,6 +268,8 @@ def run(args: argparse.Namespace, frames_dir: str) -> int:
         "first_view_s": round(view_s[0], 3),
         "later_views_mean_s": round(sum(view_s[1:]) / (views - 1), 3) if views > 1 else None,
         "view_s": [round(s, 3) for s in view_s],
+        "cpu_s_per_view": round(sum(view_cpu_s) / views, 3),
+        "view_cpu_s": [round(s, 3) for s in view_cpu_s],
         "placement_s": round(placement_s, 3),
         "physics_s": round(physics_s, 3),
         "setup_s": round(setup_s, 3),

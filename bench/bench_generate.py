@@ -1,7 +1,8 @@
 """Benchmark: one fixed 640x480 scene, 20 objects, 4 views; prints one JSON line.
 
-Stages (seconds): startup, scene build, physics, render per view, labels per view, writing per
-view; peak RSS; PSNR of each view against a reference of the same view (16x the preset's samples,
+Stages (seconds): startup, scene build, physics, render per view (wall time, and the CPU time of
+all the process's threads, which a loaded machine changes far less), labels per view, writing per
+view; peak RSS; PSNR of each view against a reference of the same view (REFERENCE_SAMPLES whatever the preset,
 adaptive sampling off, generous bounce limits: REFERENCE_BOUNCES; cached in bench/.cache). Each
 render is profiled stage by stage (RenderProfile: sync and BVH, kernels and shaders, the world's
 importance map, path tracing, the EXR write and read-back, exposure metering), and the views are
@@ -37,7 +38,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-from bench_output import emit  # noqa: E402
+from bench_output import cpu_seconds, emit  # noqa: E402
 
 from generator.config import validate  # noqa: E402
 
@@ -63,6 +64,9 @@ SWEEP = [
     {"samples": 10, "caustics": False},
     {"samples": 10, "clamp_indirect": 0.0},
 ]
+# One reference for every preset and setting (16x the default's former 10 samples), so that their dB
+# compare: a reference at a multiple of a 2-sample preset's samples would itself be noisy.
+REFERENCE_SAMPLES = 160
 # The reference's bounce limits: generous, so that a preset's (or BlenderProc's) limits count as error.
 REFERENCE_BOUNCES = {"max_bounces": 32, "diffuse_bounces": 16, "glossy_bounces": 16, "transmission_bounces": 32,
                      "transparent_max_bounces": 32, "volume_bounces": 4}
@@ -149,6 +153,7 @@ class RenderProfile:
         def timed(*args, **kwargs):
             self.views.append({})
             self._in_view = True
+            cpu = cpu_seconds()
             try:
                 rendered = original(*args, **kwargs)
             finally:
@@ -156,6 +161,7 @@ class RenderProfile:
             view = self.views[-1]
             view["python_other"] = rendered.render_seconds - sum(view.values())
             view["total"] = rendered.render_seconds
+            view["cpu_s"] = cpu_seconds() - cpu  # not a stage: the CPU time (all threads) of the whole view
             return rendered
         return timed
 
@@ -200,9 +206,9 @@ def with_render(config_dict: dict, render: dict, camera: dict | None = None):
 
 def reference_images(scene, recipe, bench_config: dict, config, exposures: list[float], cache_dir: Path,
                      blender_version: str) -> list[np.ndarray]:
-    """Each view near converged: 16x the preset's samples, adaptive sampling off, the preset's
+    """Each view near converged: REFERENCE_SAMPLES, adaptive sampling off, the preset's
     denoiser and clamp, and the generous REFERENCE_BOUNCES in place of the preset's limits."""
-    samples = 16 * config.render.samples
+    samples = REFERENCE_SAMPLES
     ref_config = with_render(bench_config, {"samples": samples, "adaptive_threshold": 0.0},
                              {"width": config.camera.width, "height": config.camera.height})
     # The scene's look depends on the Blender-side code too: any change there renders a new reference.
@@ -250,6 +256,8 @@ def row(views: list, reference: list[np.ndarray], stages: list[dict]) -> dict:
         "first_view_over_rest": round(seconds[0] / float(np.mean(seconds[1:])), 3) if len(seconds) > 1 else None,
         "psnr_db": [round(psnr(v.rgb, r), 2) for v, r in zip(views, reference)],
         "psnr_mean_db": round(float(np.mean([psnr(v.rgb, r) for v, r in zip(views, reference)])), 2),
+        "cpu_s_per_view": [s["cpu_s"] for s in stages],
+        "mean_cpu_s_per_view": round(float(np.mean([s["cpu_s"] for s in stages])), 3),
         "stages": stages,
     }
 
@@ -312,7 +320,7 @@ def main() -> None:
         "writing_s_per_view": round((times.writing) / views, 4),
         "labels_and_writing_share_of_render": round((times.labels + times.writing) / times.render, 4),
         "psnr_db": [round(psnr(a, b), 2) for a, b in zip(rendered, reference)],
-        "reference": {"samples": 16 * config.render.samples, "adaptive": False, "cycles": REFERENCE_BOUNCES},
+        "reference": {"samples": REFERENCE_SAMPLES, "adaptive": False, "cycles": REFERENCE_BOUNCES},
         "objects_kept": len(recipe.objects) - summary.removed_objects,
         # Instance ids and depth are passes of the colour render (no render of their own); sensor_renders
         # is a depth sensor's infrared pair, none in this bench's config.
@@ -320,6 +328,8 @@ def main() -> None:
     }
     result["psnr_mean_db"] = round(float(np.mean(result["psnr_db"])), 2)
     result["render_mean_s_per_view"] = round(float(np.mean(times.render_per_view)), 3)
+    result["render_cpu_s_per_view"] = [s["cpu_s"] for s in generate_stages]
+    result["render_mean_cpu_s_per_view"] = round(float(np.mean(result["render_cpu_s_per_view"])), 3)
     later = times.render_per_view[1:]
     result["first_view_over_rest"] = round(times.render_per_view[0] / float(np.mean(later)), 3) if later else None
 
@@ -330,6 +340,8 @@ def main() -> None:
         plain = row(plain, reference, profile.report(len(plain)))
         result["denoising_s_per_view"] = [
             round(d["path_tracing"] - p["path_tracing"], 3) for d, p in zip(generate_stages, plain["stages"])]
+        result["denoising_cpu_s_per_view"] = [
+            round(d["cpu_s"] - p["cpu_s"], 3) for d, p in zip(generate_stages, plain["stages"])]
         result["no_denoiser"] = plain
         if args.blenderproc:
             from blenderproc_settings import DENOISE_IN_CYCLES, RECIPE
@@ -355,12 +367,15 @@ def main() -> None:
     if args.sweep or args.settings:
         curve = []
         for setting in args.settings or SWEEP:
-            views_out = render_at(scene, recipe, with_render(bench_config, setting), exposures)
+            with profile:
+                views_out = render_at(scene, recipe, with_render(bench_config, setting), exposures)
+            cpu = [stage["cpu_s"] for stage in profile.report(len(views_out))]
             # the first view after a settings change pays a re-sync; report the mean of the rest too
             curve.append({
                 "setting": setting,
                 "s_per_view": round(float(np.mean([v.render_seconds for v in views_out])), 3),
                 "s_per_view_excl_first": round(float(np.mean([v.render_seconds for v in views_out[1:]])), 3),
+                "cpu_s_per_view": round(float(np.mean(cpu)), 3),
                 "psnr_db": round(float(np.mean([psnr(v.rgb, r) for v, r in zip(views_out, reference)])), 2),
             })
         result["sweep"] = curve

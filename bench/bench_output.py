@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import resource
 from pathlib import Path
 
 
@@ -12,3 +13,11 @@ def emit(result: dict, out: Path | None, sort_keys: bool = False) -> None:
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(line + "\n", encoding="utf-8")
+
+
+def cpu_seconds() -> float:
+    """User and system CPU time of this process, all its threads, so far. On a shared machine a
+    render's wall time grows with whatever else runs; the CPU time it takes barely does, so the
+    benches report both."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime

@@ -345,7 +345,7 @@ class LightingConfig(Section):
 
 
 class RenderConfig(Section):
-    samples: int = Field(10, ge=1, le=65536, description="Cycles samples per pixel (maximum with adaptive sampling)")
+    samples: int = Field(6, ge=1, le=65536, description="Cycles samples per pixel (maximum with adaptive sampling)")
     adaptive_threshold: float = Field(0.0, ge=0, le=1, description="adaptive sampling noise threshold; 0 = off")
     denoiser: Literal["openimagedenoise", "none"] = Field("openimagedenoise", description="denoiser")
     denoise_guides: Literal["none", "albedo", "albedo_normal"] = Field(

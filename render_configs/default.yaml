@@ -22,7 +22,7 @@ objects:
   fill: 0.3
   classes: {box: 1, can: 1, bottle: 1, mug: 1, bowl: 1, fruit: 1}
 render:
-  samples: 10
+  samples: 6  # 42.4 dB against a 160-sample reference; 10 samples buy 1.4 dB more for 1.6x the time (bench/RESULTS.md)
   denoise_prefilter: fast
   denoiser: openimagedenoise
   denoise_guides: albedo_normal

@@ -1,9 +1,10 @@
-# Fast preset: about 2.4 s per 640x480 view on 2 cores at ~36.6 dB PSNR (bench/RESULTS.md).
+# Fast preset: 2 samples, 39.8 dB against a 160-sample reference at 0.08x the CPU time of BlenderProc's
+# 64-sample bin recipe per 640x480 view (bench/RESULTS.md).
 dataset:
   scenes: 10
   views_per_scene: 4
 render:
-  samples: 4
+  samples: 2
   denoiser: openimagedenoise
   denoise_guides: albedo_normal
   denoise_prefilter: fast
