@@ -4,7 +4,9 @@ names them. Adding a shape is a module and a table entry.
 
 Every builder returns a ``trimesh.Trimesh`` in metres with its real size; ``object_geometry``
 re-centres an instance so that its origin is the centre of mass (what the rigid-body solver
-needs). Nothing is memoised here: the ``Library`` keeps what it builds.
+needs), or for a deformable shape (``ShapeDef.sheet``: a film bag, a cloth) its area centroid: a
+sheet has no solid inside, and an open one no volume. Nothing is memoised here: the ``Library``
+keeps what it builds.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ from typing import Callable, Mapping
 import numpy as np
 import trimesh
 
-from generator.geometry.shapes import boxes, bottles, bowls, brackets, cylinders, ellipsoids, mugs, tori, tubes
+from generator.geometry.shapes import (boxes, bottles, bowls, brackets, cloths, cylinders, ellipsoids, mugs, polybags,
+                                       pouches, tori, tubes)
 from generator.geometry.shapes.boxes import box
 from generator.geometry.shapes.bowls import bowl
 from generator.geometry.shapes.construction import capped_ring_mesh
@@ -25,7 +28,7 @@ from generator.geometry.shapes.cylinders import cylinder
 from generator.geometry.shapes.ellipsoids import ellipsoid
 from generator.geometry.shapes.tori import torus
 
-__all__ = ["SHAPES", "ShapeDef", "ShapeGeometry", "object_geometry", "box", "bowl", "capped_ring_mesh", "cylinder",
+__all__ = ["SHAPES", "ShapeDef", "ShapeGeometry", "area_centroid", "object_geometry", "box", "bowl", "capped_ring_mesh", "cylinder",
            "ellipsoid", "torus"]
 
 
@@ -42,6 +45,9 @@ class ShapeDef:
     # name -> rotation about an axis through the centre of mass: (axis, angle in degrees; None = any angle)
     symmetries: Mapping[str, tuple[tuple[float, float, float], float | None]] = field(default_factory=dict)
     collision_parts: Callable[..., list[np.ndarray]] | None = None  # None: the mesh's convex hull
+    # deformable shapes (kind: deformable templates): "closed" (a bag, watertight) or "open" (a cloth);
+    # their keypoints lie on mesh vertices
+    sheet: str | None = None
 
     def parameters(self) -> list[str]:
         return list(inspect.signature(self.mesh).parameters)
@@ -65,7 +71,18 @@ SHAPES: Mapping[str, ShapeDef] = MappingProxyType({
                         brackets.SYMMETRIES, brackets.collision_parts),
     "torus": ShapeDef(torus, tori.keypoints, tori.skeleton, tori.superquadric_parts, tori.SYMMETRIES,
                       tori.collision_parts),
+    "polybag": ShapeDef(polybags.polybag, polybags.keypoints, polybags.skeleton, polybags.superquadric_parts,
+                        polybags.SYMMETRIES, sheet="closed"),
+    "pouch": ShapeDef(pouches.pouch, pouches.keypoints, pouches.skeleton, pouches.superquadric_parts,
+                      pouches.SYMMETRIES, sheet="closed"),
+    "cloth": ShapeDef(cloths.cloth, cloths.keypoints, cloths.skeleton, cloths.superquadric_parts, cloths.SYMMETRIES,
+                      sheet="open"),
 })
+
+
+def area_centroid(mesh: trimesh.Trimesh) -> np.ndarray:
+    """The centroid of a mesh's surface (its triangles' centroids weighted by area)."""
+    return (mesh.triangles_center * mesh.area_faces[:, None]).sum(axis=0) / mesh.area
 
 
 @dataclass(frozen=True)
@@ -84,7 +101,10 @@ def object_geometry(shape: str, dimensions: dict[str, float]) -> ShapeGeometry:
     """Build an instance once and move every piece of it into the object frame."""
     definition = SHAPES[shape]
     mesh = definition.mesh(**dimensions)
-    centre = mesh.center_mass if mesh.is_volume else mesh.bounds.mean(axis=0)
+    if definition.sheet is not None:
+        centre = area_centroid(mesh)
+    else:
+        centre = mesh.center_mass if mesh.is_volume else mesh.bounds.mean(axis=0)
     mesh.apply_translation(-centre)
     parts = [p - centre for p in definition.collision_parts(**dimensions)] if definition.collision_parts else []
     named = definition.keypoints(**dimensions)

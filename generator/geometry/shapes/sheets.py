@@ -1,0 +1,97 @@
+"""What the deformable shapes (polybag, pouch, cloth) are built from: near-uniform triangle grids
+that Blender's cloth solver runs on, one vertex per grid node in a fixed order.
+
+The cloth solver's springs run along the mesh edges and its cost grows with the vertex count, so
+the grid spacing is chosen per instance: about ``TARGET_VERTICES`` vertices (a few hundred to
+1500 over the templates' ranges), spacing kept within ``MIN_SPACING_M``-``MAX_SPACING_M`` (cell
+diagonals up to 13 mm). Cell counts are multiples of 4, so the quarter, half and
+three-quarter points of every side (where keypoints sit) are grid nodes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+
+TARGET_VERTICES = 1300
+MIN_SPACING_M = 0.006
+MAX_SPACING_M = 0.009
+KEY_DECIMALS = 12  # nodes are rounded to this many decimals: a seam node of the front and the back is one vertex
+
+
+def spacing(area_m2: float) -> float:
+    """Grid spacing for a sheet of ``area_m2`` (all its faces together)."""
+    return float(np.clip(math.sqrt(area_m2 / TARGET_VERTICES), MIN_SPACING_M, MAX_SPACING_M))
+
+
+def cells(length_m: float, step_m: float) -> int:
+    """The multiple of 4 cells nearest to cells of ``step_m`` over ``length_m``."""
+    return 4 * max(1, round(length_m / (4 * step_m)))
+
+
+def seam_profile(t: np.ndarray) -> np.ndarray:
+    """1 at the middle of a side (t = 0), 0 at its seam (|t| = 1): a flat top that drops near the seam, like a padded film."""
+    return np.clip(1.0 - np.asarray(t, float) ** 4, 0.0, 1.0)
+
+
+def grid_sheet(xs: np.ndarray, ys: np.ndarray) -> trimesh.Trimesh:
+    """An open flat sheet over the grid ``xs`` x ``ys`` (z = 0); vertex (i, j) is ``i * len(ys) + j``.
+    The diagonals alternate cell by cell, so the sheet bends alike in every direction."""
+    nx, ny = len(xs), len(ys)
+    vertices = np.column_stack([np.repeat(xs, ny), np.tile(ys, nx), np.zeros(nx * ny)])
+    faces = []
+    for i in range(nx - 1):
+        for j in range(ny - 1):
+            a, b, c, d = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
+            faces += [(a, b, c), (a, c, d)] if (i + j) % 2 == 0 else [(a, b, d), (b, c, d)]
+    return trimesh.Trimesh(vertices, np.asarray(faces), process=False)
+
+
+class Pillow:
+    """A closed film item: a front and a back face over a grid (``across`` x ``along``), joined
+    where their half thickness is 0 (the seams), and for a stand-up pouch a floor of
+    ``floor_cells`` (even) rows across the bottom row (``along[0]``) where the thickness is not 0.
+
+    Coordinates: ``across`` is the first axis, the thickness the second (front at +), ``along``
+    the third; ``axes`` says which world axis each of the three becomes."""
+
+    def __init__(self, across: np.ndarray, along: np.ndarray, half_thickness: np.ndarray, floor_cells: int,
+                 axes: tuple[int, int, int]):
+        self.across, self.along, self.half, self.floor = across, along, half_thickness, floor_cells
+        self.axes = axes
+        nv = len(along) - 1
+        # each column's loop: down the front (top to bottom), across the floor, up the back
+        self.loop = ([("front", j) for j in range(nv, -1, -1)] + [("floor", k) for k in range(1, floor_cells)]
+                     + [("back", j) for j in range(nv + 1)])
+
+    def point(self, i: int, where: str, k: int) -> np.ndarray:
+        """The node of column ``i`` on the front or back (row ``k``) or the floor (level ``k``)."""
+        if where == "floor":
+            b, c = self.half[i, 0] * (1.0 - 2.0 * k / self.floor), self.along[0]
+        else:
+            b, c = (1.0 if where == "front" else -1.0) * self.half[i, k], self.along[k]
+        local = (self.across[i], b + 0.0, c)  # + 0.0: a seam's -0.0 becomes 0.0
+        point = np.zeros(3)
+        for value, axis in zip(local, self.axes):
+            point[axis] = value
+        return np.round(point, KEY_DECIMALS)
+
+    def mesh(self) -> trimesh.Trimesh:
+        index: dict[tuple, int] = {}
+        grid = np.empty((len(self.across), len(self.loop)), int)
+        for i in range(len(self.across)):
+            for w, (where, k) in enumerate(self.loop):
+                key = tuple(self.point(i, where, k))
+                grid[i, w] = index.setdefault(key, len(index))
+        faces = []
+        for i in range(len(self.across) - 1):
+            for w in range(len(self.loop) - 1):
+                a, b, c, d = grid[i, w], grid[i + 1, w], grid[i + 1, w + 1], grid[i, w + 1]
+                faces += [(a, b, c), (a, c, d)] if (i + w) % 2 == 0 else [(a, b, d), (b, c, d)]
+        faces = np.asarray([f for f in faces if len(set(f)) == 3])  # a seam's collapsed corners
+        mesh = trimesh.Trimesh(np.array(list(index), float), faces, process=False)
+        if mesh.volume < 0:
+            mesh.invert()
+        return mesh
