@@ -18,11 +18,15 @@ class Family:
     finish: dict[str, tuple[float, float]]
     see_through: bool = False  # transparent: a depth sensor measures what lies behind it
     mirrors: bool = False  # bare metal: it mirrors a depth sensor's light (and is fully metallic)
+    # a sheet (film): its light passes each face straight through, unbent (the Blender material
+    # is a thin wall, not a solid of that IOR), and reflects by the Fresnel law of its IOR
+    thin: bool = False
 
 
 # Finishes in physical terms (IOR of the material, gloss of its coating). Moulded PP/ABS ~1.46-1.5,
 # PET 1.57, soda-lime glass 1.52; fruit skin scatters light a few millimetres under a waxy coat;
-# tinplate is bare metal. The order is the templates' list of families.
+# tinplate is bare metal; packaging film is LDPE (1.51) or PET (1.57), printed film has a lacquer
+# over its ink, paper a faint sheen, fabric a strong one (fibres). The order is the templates' list of families.
 FAMILIES = {
     "plastic": Family({"ior": (1.46, 1.52), "specular": (0.45, 0.55)}),
     "cardboard": Family({"ior": (1.45, 1.55), "specular": (0.25, 0.45), "coat": (0.0, 0.25), "sheen": (0.0, 0.15)}),
@@ -36,6 +40,11 @@ FAMILIES = {
     "clear_plastic": Family({"ior": (1.49, 1.58), "specular": (0.5, 0.5), "transmission": (0.95, 1.0)},
                             see_through=True),
     "glass": Family({"ior": (1.5, 1.52), "specular": (0.5, 0.5), "transmission": (1.0, 1.0)}, see_through=True),
+    "film_clear": Family({"ior": (1.5, 1.57), "specular": (0.5, 0.5), "transmission": (0.85, 0.97)},
+                         see_through=True, thin=True),
+    "film_printed": Family({"ior": (1.5, 1.57), "specular": (0.5, 0.6), "coat": (0.4, 0.9)}),
+    "paper": Family({"ior": (1.45, 1.5), "specular": (0.2, 0.35), "sheen": (0.0, 0.1)}),
+    "fabric": Family({"ior": (1.45, 1.5), "specular": (0.1, 0.25), "sheen": (0.5, 1.0)}),
 }
 SEE_THROUGH = tuple(name for name, family in FAMILIES.items() if family.see_through)
 MIRRORING = tuple(name for name, family in FAMILIES.items() if family.mirrors)

@@ -9,8 +9,13 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
+from generator.config import Config, validate
+from generator.errors import ConfigError
 from generator.geometry import shapes
+from generator.library import object_geometry, resolve
+from generator.library.templates import parse_template
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.pure  # no Blender: the same on both wheels, run on one (Makefile)
@@ -108,3 +113,84 @@ def test_the_same_dimensions_give_the_same_vertices_in_the_same_order_in_another
                             timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip() == digest
+
+
+# --- templates and user meshes of kind: deformable ----------------------------------------------------
+
+SHIPPED = resolve(Config())
+DEFORMABLE = [t for t in SHIPPED.templates.values() if t.kind == "deformable"]
+
+
+def test_the_shipped_deformables_are_sheets_of_plausible_mass_with_keypoints_their_symmetries_map():
+    assert {t.name for t in DEFORMABLE} >= {"polybag", "pouch", "cloth"}
+    grams = {t.name: 1000 * SHIPPED.mass_kg(t.name, object_geometry.nominal_dimensions(t)) for t in DEFORMABLE}
+    assert 50 <= grams["polybag"] <= 300 and 10 <= grams["pouch"] <= 100 and 30 <= grams["cloth"] <= 150
+    for template in DEFORMABLE:
+        assert shapes.SHAPES[template.shape].sheet is not None and template.collision == "convex_hull"
+        # closed bags are padded by pressure, an open cloth has none
+        assert (template.cloth.pressure > 0) == (shapes.SHAPES[template.shape].sheet == "closed")
+        SHIPPED.symmetry_permutations(template.name)  # raises where a half turn maps no keypoint onto another
+    film, towel = SHIPPED.template("polybag").cloth, SHIPPED.template("cloth").cloth
+    assert film.tension_stiffness > 2 * towel.tension_stiffness and film.bending_stiffness < towel.bending_stiffness
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"collision": "convex_decomposition"}, "leave 'collision' out"),
+    ({"friction": 0.5}, "cloth.friction"),
+    ({"kind": "rigid", "cloth": None}, "needs kind: deformable"),
+    ({"shape": "box", "dimensions": {"length_m": [0.1, 0.1], "width_m": [0.1, 0.1], "height_m": [0.1, 0.1]}},
+     "needs kind: rigid"),
+    ({"cloth": {"pressure": 2.0}}, "needs a closed bag"),
+], ids=["collision", "friction", "rigid_sheet", "deformable_box", "pressured_cloth"])
+def test_what_a_deformable_template_may_not_declare_is_refused_in_one_line(tmp_path, change, message):
+    raw = {**yaml.safe_load((REPO / "templates" / "objects" / "cloth.yaml").read_text()), **change}
+    raw = {key: value for key, value in raw.items() if value is not None}  # None: the field left out
+    with pytest.raises(ConfigError) as error:
+        parse_template(raw, tmp_path / "cloth.yaml", tmp_path)
+    assert message in str(error.value) and "\n" not in str(error.value) and "cloth.yaml" in str(error.value)
+
+
+def test_cloth_settings_on_a_rigid_template_are_refused():
+    raw = {**yaml.safe_load((REPO / "templates" / "objects" / "box.yaml").read_text()), "cloth": {"friction": 2}}
+    with pytest.raises(ConfigError, match="kind: deformable only"):
+        parse_template(raw, REPO / "box.yaml", REPO)
+
+
+def _sheet_obj(path, size=0.2, cells=20):
+    """A flat square sheet as an OBJ, a grid of ``cells`` x ``cells``."""
+    xs = np.linspace(-size / 2, size / 2, cells + 1) + 0.03  # off-centre in its file, so the origin must move
+    grid = shapes.sheets.grid_sheet(xs, xs)
+    grid.export(path)
+    return grid
+
+
+def test_a_user_mesh_whose_sidecar_says_deformable_is_an_open_sheet_centred_on_its_area(tmp_path):
+    grid = _sheet_obj(tmp_path / "napkin.obj")
+    (tmp_path / "napkin.yaml").write_text(yaml.safe_dump({
+        "kind": "deformable", "mass_kg": 0.02, "cloth": {"bending_stiffness": 0.1, "friction": 8},
+        "keypoints": {"corner": [0.13, 0.13, 0.0], "near_middle": [0.031, 0.029, 0.0]},
+        "material": {"family": "paper", "palette": [[0.9, 0.9, 0.9]]}}), encoding="utf-8")
+    config = validate({"objects": {"mesh_paths": [str(tmp_path / "napkin.obj")], "classes": {"napkin": 1}}}, "test")
+    library = resolve(config)
+    assert library.is_deformable("napkin") and library.template("napkin").cloth.friction == 8
+    mesh = library.mesh("napkin", {"scale": 1.0})
+    assert not mesh.is_watertight and len(mesh.vertices) == len(grid.vertices)
+    assert np.allclose(mesh.bounds, [[-0.1, -0.1, 0.0], [0.1, 0.1, 0.0]], atol=1e-9)  # the sheet's area centroid
+    names, points = library.keypoints("napkin", {"scale": 1.0})
+    assert names == ["corner", "near_middle"]
+    assert np.allclose(points, [[0.1, 0.1, 0.0], [0.0, 0.0, 0.0]], atol=1e-9)  # each on its nearest vertex
+    assert library.mass_kg("napkin", {"scale": 2.0}) == pytest.approx(0.08)  # four times the area
+    (part,) = library.superquadrics("napkin", {"scale": 1.0})
+    assert np.allclose(part.scale, [0.1, 0.1, object_geometry.SHEET_HALF_THICKNESS_M])
+    assert np.allclose(part.t, [0.0, 0.0, -object_geometry.SHEET_HALF_THICKNESS_M])  # the sheet is its top face
+
+
+def test_a_deformable_user_sheet_with_pressure_or_a_render_mesh_is_refused(tmp_path):
+    _sheet_obj(tmp_path / "rag.obj")
+    (tmp_path / "rag.yaml").write_text(yaml.safe_dump({"kind": "deformable", "cloth": {"pressure": 3.0}}), encoding="utf-8")
+    with pytest.raises(ConfigError, match="rag.yaml: cloth.pressure: the mesh is an open sheet"):
+        resolve(validate({"objects": {"mesh_paths": [str(tmp_path / "rag.obj")]}}, "test"))
+    (tmp_path / "rag.yaml").write_text(yaml.safe_dump({"kind": "deformable", "render_mesh": {"file": "rag.obj"}}),
+                                       encoding="utf-8")
+    with pytest.raises(ConfigError, match="no render_mesh"):
+        resolve(validate({"objects": {"mesh_paths": [str(tmp_path / "rag.obj")]}}, "test"))

@@ -20,7 +20,8 @@ def recipe_of(config, scene_id: int):
     return sample_scene_recipe(config, resolve(config), scene_id)
 
 
-@pytest.mark.parametrize("template", list(SHIPPED.templates.values()), ids=lambda t: t.name)
+# deformables are sheets centred on their area (tests/test_deformable_shapes.py)
+@pytest.mark.parametrize("template", [t for t in SHIPPED.templates.values() if t.kind == "rigid"], ids=lambda t: t.name)
 def test_template_meshes_are_closed_centred_and_sized(template):
     rng = np.random.default_rng(3)
     for _ in range(5):

@@ -362,9 +362,11 @@ def _follow_winding(corners: dict[str, np.ndarray], before: np.ndarray, after: n
     return {k: np.take_along_axis(v, order[:, :, None], axis=1) for k, v in corners.items()}
 
 
-def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
+def repair(mesh: trimesh.Trimesh, closed: bool = True) -> tuple[trimesh.Trimesh, list[str]]:
     """A watertight copy where the defects allow it, and the list of what was fixed. Texture
-    coordinates and vertex colours (per face corner) follow every face that is kept or flipped."""
+    coordinates and vertex colours (per face corner) follow every face that is kept or flipped.
+    ``closed=False`` (a deformable's sheet, which may be open): holes stay open, the winding is
+    only made consistent."""
     mesh = mesh.copy()
     corners = _corner_arrays(mesh)
     fixed = []
@@ -382,7 +384,7 @@ def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
         corners = {k: v[~degenerate] for k, v in corners.items()}
         fixed.append(f"removed {int(degenerate.sum())} degenerate faces")
     mesh.remove_unreferenced_vertices()
-    if not mesh.is_watertight:
+    if closed and not mesh.is_watertight:
         count = len(mesh.faces)
         trimesh.repair.fill_holes(mesh)
         added = len(mesh.faces) - count
@@ -391,7 +393,7 @@ def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
             fixed.append(f"filled holes ({added} new faces have no texture coordinates or colours of their own)")
         else:
             fixed.append("filled holes")
-    if not mesh.is_winding_consistent or mesh.volume < 0:
+    if not mesh.is_winding_consistent or (closed and mesh.volume < 0):
         before = np.array(mesh.faces)
         trimesh.repair.fix_normals(mesh)
         corners = _follow_winding(corners, before, np.asarray(mesh.faces))
@@ -402,24 +404,34 @@ def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     return mesh, fixed
 
 
-def load_object_mesh(path: Path, units: str = "m", scale: float = 1.0) -> trimesh.Trimesh:
-    """The mesh in metres, checked and repaired; raises MeshError with the reason otherwise."""
+def load_object_mesh(path: Path, units: str = "m", scale: float = 1.0, sheet: bool = False) -> trimesh.Trimesh:
+    """The mesh in metres, checked and repaired; raises MeshError with the reason otherwise.
+    ``sheet``: a deformable's sheet (the cloth solver's mesh), which need not be closed or hold a volume."""
     mesh = _load_any(path)
     mesh.apply_scale(UNITS[units] * scale)
-    mesh, fixed = repair(mesh)
+    mesh, fixed = repair(mesh, closed=not sheet)
     if fixed:
         warnings.warn(f"{path}: repaired mesh ({', '.join(fixed)})", MeshRepairWarning, stacklevel=2)
+    if sheet:
+        if len(mesh.faces) == 0:
+            raise MeshError(f"{path}: the file holds no triangles")
+        _check_size(mesh, path, units)
+        return mesh
     if len(mesh.faces) == 0 or mesh.volume <= 1e-3 * float(np.prod(mesh.extents)):
         raise MeshError(f"{path}: the mesh encloses (almost) no volume; a flat or double-sided sheet cannot be dropped")
-    size = float(mesh.extents.max())
-    if not SIZE_RANGE_M[0] <= size <= SIZE_RANGE_M[1]:
-        raise MeshError(f"{path}: the object is {size:.4g} m across at units {units!r}; a bin object is "
-                        f"{SIZE_RANGE_M[0]}-{SIZE_RANGE_M[1]} m, so set 'units' (m, cm, mm) or 'scale' in its sidecar")
+    _check_size(mesh, path, units)
     if not mesh.is_watertight:
         open_edges = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
         raise MeshError(f"{path}: the mesh is not closed ({open_edges} open edges after repair); "
                         "close it so it has an inside for mass and collision")
     return mesh
+
+
+def _check_size(mesh: trimesh.Trimesh, path: Path, units: str) -> None:
+    size = float(mesh.extents.max())
+    if not SIZE_RANGE_M[0] <= size <= SIZE_RANGE_M[1]:
+        raise MeshError(f"{path}: the object is {size:.4g} m across at units {units!r}; a bin object is "
+                        f"{SIZE_RANGE_M[0]}-{SIZE_RANGE_M[1]} m, so set 'units' (m, cm, mm) or 'scale' in its sidecar")
 
 
 def load_render_mesh(path: Path, units: str = "m", scale: float = 1.0) -> trimesh.Trimesh:

@@ -90,7 +90,7 @@ class Library:
         The value is shared: treat it as read-only."""
         return self._derived.setdefault(kind, Memo(DERIVED_MEMO_SIZE)).get(key, build)
 
-    # --- per instance (object frame, origin at the centre of mass, metres) ----------------------------
+    # --- per instance (object frame, origin at the centre of mass or a deformable's area centroid, metres) ---
 
     def geometry(self, name: str, dimensions: dict[str, float]) -> Geometry:
         """The instance's geometry; its mesh a new mesh object, so moving it leaves the memo as it is."""
@@ -132,7 +132,7 @@ class Library:
     def superquadrics(self, name: str, dimensions: dict[str, float]) -> list:
         """Exact (declared) parts for procedural shapes, fitted (cached) ones for mesh classes."""
         template = self.template(name)
-        fit = self.class_fit(name) if template.mesh is not None else None
+        fit = self.class_fit(name) if template.mesh is not None and template.kind == "rigid" else None
         return object_geometry.superquadric_parts(self._instance(name, dimensions), dimensions, fit)
 
     def is_deformable(self, name: str) -> bool:
@@ -222,7 +222,7 @@ def resolve(config: Config, source: str = "config") -> Library:
             library.check_render_frame(name)
     for name in user:
         library.symmetry_permutations(name)  # a symmetry that maps no keypoint onto another is an error now
-    for name in sorted(set(user) & set(config.objects.classes)):
+    for name in sorted(n for n in set(user) & set(config.objects.classes) if not library.is_deformable(n)):
         library.check_fit(name)  # a fit that fails would otherwise surface only when annotations.json is written
     return library
 
@@ -294,7 +294,10 @@ def mesh_classes(paths: list[str], shipped: Mapping[str, ObjectTemplate]) -> dic
             raise ConfigError(f"{where}: class name {template.name!r} is taken by a shipped template; rename it")
         if template.name in found:
             raise ConfigError(f"{where}: two user meshes are both called {template.name!r}")
-        if "collision" not in raw:  # concave meshes collide as their convex decomposition
+        if template.kind == "deformable":
+            if template.cloth.pressure > 0 and not object_geometry.class_mesh(template)[0].is_watertight:
+                raise ConfigError(f"{where}: cloth.pressure: the mesh is an open sheet; pressure needs a closed bag")
+        elif "collision" not in raw:  # concave meshes collide as their convex decomposition
             mesh = object_geometry.class_mesh(template)[0]
             concave = mesh.volume / mesh.convex_hull.volume < CONCAVE_SOLIDITY
             template = parse_template({**raw, "collision": "convex_decomposition" if concave else "convex_hull"},

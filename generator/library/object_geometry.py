@@ -2,7 +2,10 @@
 
 Per sampled instance every class gives the same things: mesh, convex collision parts, named
 keypoints and superquadric parts, all in the object frame whose origin is the centre of mass
-(what the rigid-body solver needs).
+(what the rigid-body solver needs). A deformable (``kind: deformable``: a film bag, a cloth) is a
+sheet that may be open, so nothing here asks it for a volume: its origin is its rest mesh's area
+centroid, its keypoints lie on rest-mesh vertices (the labels follow those vertices as the sheet
+deforms) and its mass is the template's ``mass_kg`` or its area x ``FILM_AREAL_DENSITY``.
 
 The split: ``generator.geometry.meshes`` knows mesh files (load, repair, check, decompose) and
 nothing of templates; this module turns a template into its geometry, computing afresh on every
@@ -32,6 +35,9 @@ SYMMETRY_MATCH_TOL = 0.05  # a symmetry must map each keypoint within this share
 # A render mesh stands in for the template's mesh when 95% of each one's vertices lie within this
 # share of the object's size of the other's (two tessellations of one surface are a few mm apart)
 RENDER_FRAME_TOL = 0.02
+# a deformable without mass_kg: a 50 um polyethylene film (920 kg/m^3) is 0.046 kg/m^2; bags hold something
+FILM_AREAL_DENSITY = 0.05  # kg per m^2 of its sheet (all faces)
+SHEET_HALF_THICKNESS_M = 0.001  # of a flat sheet's superquadric: a part needs some thickness
 
 
 def _read_only(array, dtype=float) -> np.ndarray:
@@ -57,7 +63,8 @@ class Geometry:
     keypoint_names: tuple[str, ...]
     keypoints: np.ndarray
     # procedural shapes: their declared parts [(eps1, eps2, scale, centre, (axis, angle_deg))];
-    # mesh classes: None (their parts are the class's fit, scaled)
+    # deformable mesh classes: a box-like part over the rest mesh; rigid mesh classes: None (their
+    # parts are the class's fit, scaled)
     declared_superquadrics: tuple | None = None
 
     @classmethod
@@ -75,6 +82,7 @@ class ClassGeometry:
     collision_parts: list[np.ndarray]
     keypoint_names: list[str]
     keypoints: np.ndarray
+    deformable: bool = False
 
 
 def mesh_file(template: ObjectTemplate) -> Path:
@@ -94,12 +102,14 @@ def _relative(template: ObjectTemplate, source: str) -> Path:
 
 
 def class_mesh(template: ObjectTemplate) -> tuple[trimesh.Trimesh, np.ndarray]:
-    """(the class's mesh in its file frame, metres, repaired; its centre of mass), loaded now."""
+    """(the class's mesh in its file frame, metres, repaired; its centre of mass, or a deformable's
+    area centroid), loaded now."""
+    sheet = template.kind == "deformable"
     with warnings.catch_warnings():
         if template.mesh.file.startswith("ycb:"):  # 20 shipped YCB scans need the same known repair: no news
             warnings.simplefilter("ignore", meshes.MeshRepairWarning)
-        mesh = meshes.load_object_mesh(mesh_file(template), template.mesh.units, template.mesh.scale)
-    return mesh, np.asarray(mesh.center_mass, float)
+        mesh = meshes.load_object_mesh(mesh_file(template), template.mesh.units, template.mesh.scale, sheet=sheet)
+    return mesh, np.asarray(shapes.area_centroid(mesh) if sheet else mesh.center_mass, float)
 
 
 def class_render_mesh(template: ObjectTemplate) -> trimesh.Trimesh:
@@ -138,6 +148,9 @@ def class_geometry(template: ObjectTemplate, mesh: trimesh.Trimesh, centre: np.n
     names, points = _mesh_keypoints(template, mesh)
     centred = mesh.copy()
     centred.apply_translation(-centre)
+    if template.kind == "deformable":  # each keypoint moves onto its nearest vertex, which the labels follow
+        vertices = np.asarray(centred.vertices)
+        return ClassGeometry(centred, centre, parts, names, vertices[cKDTree(vertices).query(points - centre)[1]], True)
     return ClassGeometry(centred, centre, parts, names, points - centre)
 
 
@@ -168,7 +181,18 @@ def scaled_geometry(cls: ClassGeometry, dimensions: dict[str, float]) -> Geometr
     s = dimensions.get("scale", 1.0)
     mesh = cls.mesh.copy()
     mesh.apply_scale(s)
-    return Geometry.of(mesh, [s * p for p in cls.collision_parts], cls.keypoint_names, s * cls.keypoints)
+    return Geometry.of(mesh, [s * p for p in cls.collision_parts], cls.keypoint_names, s * cls.keypoints,
+                       _sheet_superquadric(mesh) if cls.deformable else None)
+
+
+def _sheet_superquadric(mesh: trimesh.Trimesh) -> list[tuple]:
+    """A deformable mesh's rest shape as one box-like part over its bounds (its labels fit parts to
+    the deformed mesh of each scene; a fit of an open sheet at rest has no inside to go by). A flat
+    sheet gets a thin slab whose top face it is (as the cloth shape's, generator/geometry/shapes/cloths.py)."""
+    half = np.maximum(mesh.extents / 2, SHEET_HALF_THICKNESS_M)
+    centre = mesh.bounds.mean(axis=0)
+    centre[2] = mesh.bounds[1][2] - half[2]
+    return [(0.1, 0.1, tuple(float(h) for h in half), tuple(float(c) for c in centre), ((0.0, 0.0, 1.0), 0.0))]
 
 
 def nominal_dimensions(template: ObjectTemplate) -> dict[str, float]:
@@ -178,6 +202,10 @@ def nominal_dimensions(template: ObjectTemplate) -> dict[str, float]:
 
 
 def mass_kg(template: ObjectTemplate, geometry: Geometry, dimensions: dict[str, float]) -> float:
+    if template.kind == "deformable":  # a sheet: its mass goes with its area
+        if template.mass_kg is not None:
+            return template.mass_kg * dimensions.get("scale", 1.0) ** 2
+        return geometry.mesh.area * FILM_AREAL_DENSITY
     if template.mass_kg is not None:
         return template.mass_kg * dimensions.get("scale", 1.0) ** 3
     return max(geometry.mesh.volume, 1e-6) * 600.0
@@ -223,7 +251,8 @@ def keypoint_skeleton(template: ObjectTemplate, names: list[str]) -> list[tuple[
 
 def superquadric_parts(geometry: Geometry, dimensions: dict[str, float], class_fit: MeshFit | None) -> list:
     """The instance's superquadric parts in its object frame: exact (declared) for procedural
-    shapes; for mesh classes ``class_fit`` (the class's fit at scale 1, object frame) scaled."""
+    shapes (and a deformable mesh's box over its rest mesh); for rigid mesh classes ``class_fit``
+    (the class's fit at scale 1, object frame) scaled."""
     if geometry.declared_superquadrics is not None:
         return [Superquadric(e1, e2, tuple(scale), rotation_about(axis, angle_deg), np.asarray(centre))
                 for e1, e2, scale, centre, (axis, angle_deg) in geometry.declared_superquadrics]

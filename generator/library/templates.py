@@ -82,6 +82,8 @@ class ObjectTemplate(Section):
     collision: Literal["convex_hull", "convex_parts", "convex_decomposition"] = "convex_hull"
     dimensions: dict[str, FloatRange] = Field(default_factory=dict)
     material: MaterialDistribution
+    # deformables: the whole item's mass (a mesh sheet's grows with its area, scale^2); default: its
+    # area x FILM_AREAL_DENSITY (generator.library.object_geometry)
     mass_kg: float | None = Field(None, gt=0, le=MAX_MASS_KG, description="mass at scale 1 (default: volume x 600 kg/m^3)")
     friction: float | None = Field(None, ge=0, le=10, description="default: physics.friction")
     # mesh templates only: keypoints in the mesh file's frame (metres), skeleton, symmetries
@@ -100,6 +102,13 @@ class ObjectTemplate(Section):
     def _consistent(self):
         if (self.shape is None) == (self.mesh is None):
             raise ValueError("a template names exactly one of 'shape' (procedural) or 'mesh'")
+        if self.kind == "deformable":  # the cloth solver, not Bullet, moves it: no rigid-body settings
+            if self.collision != "convex_hull":
+                raise ValueError("a deformable collides as its sheet (cloth): leave 'collision' out")
+            if self.friction is not None:
+                raise ValueError("a deformable's friction is cloth.friction, not 'friction'")
+        elif "cloth" in self.model_fields_set:
+            raise ValueError("'cloth' is for kind: deformable only")
         for key, (lo, _) in self.dimensions.items():
             if lo <= 0:
                 raise ValueError(f"dimension {key} must be positive")
@@ -118,11 +127,18 @@ class ObjectTemplate(Section):
                 raise ValueError("procedural shapes define their keypoints and symmetries in generator/geometry/shapes")
             if self.render_mesh is not None:
                 raise ValueError("only mesh templates take a render_mesh")
+            if (definition.sheet is not None) != (self.kind == "deformable"):
+                raise ValueError(f"shape {self.shape!r} is {'a sheet' if definition.sheet else 'rigid'}: "
+                                 f"it needs kind: {'deformable' if definition.sheet else 'rigid'}")
+            if definition.sheet == "open" and self.cloth.pressure > 0:
+                raise ValueError(f"shape {self.shape!r} is an open sheet: cloth.pressure needs a closed bag")
         else:
             if set(self.dimensions) - {"scale"}:
                 raise ValueError("a mesh template's only dimension is 'scale'")
             if self.collision == "convex_parts":
                 raise ValueError("mesh templates collide as convex_hull or convex_decomposition")
+            if self.kind == "deformable" and self.render_mesh is not None:
+                raise ValueError("a deformable is drawn as its simulated sheet: no render_mesh")
             names = set(self.keypoints or {})
             for a, b in self.skeleton:
                 if a not in names or b not in names:

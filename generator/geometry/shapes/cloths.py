@@ -12,7 +12,10 @@ from generator.geometry.shapes import sheets
 from generator.geometry.shapes.construction import HALF_TURNS_XYZ
 
 SYMMETRIES = HALF_TURNS_XYZ
-SHEET_HALF_THICKNESS_M = 0.001  # of its superquadric: a flat part needs some thickness
+# Its superquadric: a slab this half thick whose top face is the sheet. A part centred on the sheet
+# would put every point of it on a ray from its centre to its rim (fit quality and the labels'
+# radial distance measure along such rays), so the slab lies under the sheet.
+SHEET_HALF_THICKNESS_M = 0.001
 
 
 def _grid(length_m, width_m) -> tuple[np.ndarray, np.ndarray]:
@@ -42,4 +45,4 @@ def skeleton(names: list[str]) -> list[tuple[str, str]]:
 
 
 def superquadric_parts(length_m, width_m):
-    return [(0.1, 0.1, (length_m / 2, width_m / 2, SHEET_HALF_THICKNESS_M), (0.0, 0.0, 0.0))]
+    return [(0.1, 0.1, (length_m / 2, width_m / 2, SHEET_HALF_THICKNESS_M), (0.0, 0.0, -SHEET_HALF_THICKNESS_M))]
