@@ -24,8 +24,8 @@ from generator.recipe.distractors import Distractor, sample_distractors
 from generator.recipe.finishes import MaterialParams, sample_finish, sample_material, sample_surfaces, sample_table_color
 from generator.recipe.lighting import Lighting, sample_lighting, sample_studio
 from generator.recipe.views import View, rig_views, sample_view
-from generator.recipe.waves import (fill_column, fill_waves, random_quaternion, spawn_box, split_waves,
-                                    wave_offsets)
+from generator.recipe.waves import (fill_column, fill_volume, fill_waves, random_quaternion, separate_deformables,
+                                    sheet_quaternion, spawn_box, split_waves, wave_offsets)
 
 APPEARANCE_STREAM = 7  # finishes, surfaces and lights draw from rng([seed, scene, 7]): poses never depend on them
 
@@ -38,7 +38,7 @@ class ObjectInstance:
     collision: str
     dimensions: dict[str, float]
     material: MaterialParams
-    wave: int
+    wave: int  # a wave is all rigid or all deformable (SceneRecipe.deformable_waves)
     # Spawn position: x, y in world; z above the wave's spawn base (rim or pile top, known only
     # after the previous wave has settled). Rotation as a unit quaternion (w, x, y, z).
     spawn_offset: tuple[float, float, float]
@@ -60,6 +60,11 @@ class SceneRecipe:
     spawn_base: str = "rim"
     distractors: list[Distractor] = field(default_factory=list)  # render.distractors
 
+    def deformable_waves(self, library: Library) -> list[int]:
+        """The waves of deformables (a wave is all rigid or all deformable: ``library.is_deformable``
+        of any one of its objects' templates says which)."""
+        return sorted({o.wave for o in self.objects if library.is_deformable(o.template)})
+
     def to_dict(self) -> dict:
         data = asdict(self)
         del data["bin"]["authored_scene"]
@@ -76,15 +81,22 @@ def sample_dimensions(template: ObjectTemplate, rng: np.random.Generator) -> dic
     return {key: float(rng.uniform(lo, hi)) for key, (lo, hi) in sorted(ranges.items())}
 
 
-def _draft(template: ObjectTemplate, rng: np.random.Generator) -> tuple:
+def _spawn_rotation(library: Library, name: str, dimensions: dict, rng: np.random.Generator) -> tuple:
+    """A uniform random rotation; a deformable's lays it roughly flat (``sheet_quaternion``)."""
+    if not library.is_deformable(name):
+        return random_quaternion(rng)
+    return sheet_quaternion(int(np.argmin(library.geometry(name, dimensions).mesh.extents)), rng)
+
+
+def _draft(library: Library, template: ObjectTemplate, rng: np.random.Generator) -> tuple:
     """(template, dimensions, material, spawn rotation) of one object."""
     dims = {k: round(v, 9) for k, v in sample_dimensions(template, rng).items()}
-    return template, dims, sample_material(template, rng), random_quaternion(rng)
+    return template, dims, sample_material(template, rng), _spawn_rotation(library, template.name, dims, rng)
 
 
 def _fill_drafts(config: Config, library: Library, bin_params: BinParams, rng: np.random.Generator) -> tuple[list, list]:
-    """Objects drawn one by one until their convex hulls' volume reaches the fill share of the
-    bin's inner volume; and their waves."""
+    """Objects drawn one by one until their volume (``fill_volume``: convex hulls, a bag's rest
+    volume, a cloth's layer) reaches the fill share of the bin's inner volume; and their planned waves."""
     names = sorted(n for n, w in config.objects.classes.items() if w > 0)
     weights = np.array([config.objects.classes[n] for n in names], dtype=float)
     inner = bin_params.inner_volume()
@@ -94,9 +106,9 @@ def _fill_drafts(config: Config, library: Library, bin_params: BinParams, rng: n
         if len(drafts) == MAX_OBJECTS:
             raise ConfigError(f"objects.fill: {config.objects.fill} of this bin takes more than {MAX_OBJECTS} objects "
                               f"of these classes (the most a scene can hold): lower fill or use larger classes")
-        draft = _draft(library.template(names[int(rng.choice(len(names), p=weights / weights.sum()))]), rng)
+        draft = _draft(library, library.template(names[int(rng.choice(len(names), p=weights / weights.sum()))]), rng)
         drafts.append(draft)
-        hulls.append(float(library.geometry(draft[0].name, draft[1]).mesh.convex_hull.volume))
+        hulls.append(fill_volume(library, draft[0].name, draft[1]))
     box_volumes = []
     for template, dims, _, quaternion in drafts:
         lo, hi = spawn_box(library, template.name, dims, quaternion)
@@ -111,7 +123,8 @@ def redrop_spawn(config: Config, library: Library, recipe: SceneRecipe, wave: in
     Returns instance_id -> (offset, quaternion)."""
     rng = np.random.default_rng([recipe.seed, recipe.scene_id, 1000 + attempt, wave])
     members = [i for i in recipe.objects if i.wave == wave]
-    quaternions = [tuple(round(float(c), 9) for c in random_quaternion(rng)) for _ in members]
+    quaternions = [tuple(round(float(c), 9) for c in _spawn_rotation(library, i.template, i.dimensions, rng))
+                   for i in members]
     offsets = wave_offsets(recipe.bin, [spawn_box(library, i.template, i.dimensions, q)
                                         for i, q in zip(members, quaternions)],
                            spawn_gap(config, recipe.target_difficulty), recipe.spawn_base == "pile", rng)
@@ -126,10 +139,11 @@ def sample_scene_recipe(config: Config, library: Library, scene_id: int) -> Scen
     target = target_level(mix, scene_id) if mix else None
     gap = spawn_gap(config, target)
     if config.objects.fill is None:
-        drafts = [_draft(library.template(name), rng) for name in choose_classes(config, rng, target)]
+        drafts = [_draft(library, library.template(name), rng) for name in choose_classes(config, rng, target)]
         waves = split_waves(len(drafts), config.objects.waves)
     else:
         drafts, waves = _fill_drafts(config, library, bin_params, rng)
+    waves = separate_deformables(waves, [t.kind == "deformable" for t, _, _, _ in drafts])
     count = len(drafts)
     boxes = [spawn_box(library, t.name, d, q) for t, d, _, q in drafts]
 

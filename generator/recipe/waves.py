@@ -1,11 +1,13 @@
 """Waves and where their objects spawn: which objects drop together (a fixed count of waves, or a
-fill planned against the bin's free volume) and disjoint spawn boxes stacked over the floor."""
+fill planned against the bin's free volume; deformables in waves of their own, between the rigid
+ones), how they are turned (sheets lie roughly flat) and disjoint spawn boxes stacked over the floor."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from generator.library import Library
 from generator.recipe.bin_params import BinParams
@@ -26,6 +28,47 @@ def rotation_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+# A sheet (a bag, a cloth) spawns lying roughly flat, its thinnest axis up, turned about the
+# vertical at random and tilted by at most this much: it drapes onto the pile instead of falling
+# edge-on into a gap.
+SHEET_MAX_TILT_RAD = math.radians(15.0)
+CLOTH_LAYER_M = 0.004  # the fill counts an open sheet (a cloth) as its area x this (a draped, folded layer)
+
+
+def sheet_quaternion(thin_axis: int, rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """A spawn rotation that lays a sheet roughly flat: its ``thin_axis`` (0, 1, 2: x, y, z) turned
+    up (or down, a coin's toss), a random yaw and a small tilt, as (w, x, y, z)."""
+    yaw, tilt_direction, tilt, flip = rng.random(4)
+    lay = Rotation.identity() if thin_axis == 2 else Rotation.from_rotvec(
+        [0.0, math.pi / 2, 0.0] if thin_axis == 0 else [-math.pi / 2, 0.0, 0.0])
+    if flip < 0.5:
+        lay = Rotation.from_rotvec([math.pi, 0.0, 0.0]) * lay
+    direction = 2 * math.pi * tilt_direction
+    tilted = Rotation.from_rotvec(SHEET_MAX_TILT_RAD * tilt * np.array([math.cos(direction), math.sin(direction), 0.0]))
+    x, y, z, w = (tilted * Rotation.from_rotvec([0.0, 0.0, 2 * math.pi * yaw]) * lay).as_quat()
+    return (float(w), float(x), float(y), float(z))
+
+
+def fill_volume(library: Library, name: str, dimensions: dict) -> float:
+    """What an object takes of the fill (m^3): a rigid object's convex hull, a closed bag's rest
+    volume, an open sheet's area x CLOTH_LAYER_M."""
+    mesh = library.geometry(name, dimensions).mesh
+    if not library.is_deformable(name):
+        return float(mesh.convex_hull.volume)
+    return float(mesh.volume if mesh.is_watertight else mesh.area * CLOTH_LAYER_M)
+
+
+def separate_deformables(planned: list[int], deformable: list[bool]) -> list[int]:
+    """Waves in which deformables drop on their own: each planned wave's rigid objects, then its
+    deformables (which drape over what those built); the last planned wave's deformables join the
+    one before, so that from two planned waves on, a rigid wave lands on the bags. Numbered in
+    that order; without deformables, the planned waves as they were."""
+    last = max(planned, default=0)
+    slots = [(last - 1 if d and wave == last and last > 0 else wave, d) for wave, d in zip(planned, deformable)]
+    index = {slot: k for k, slot in enumerate(sorted(set(slots)))}
+    return [index[slot] for slot in slots]
 
 
 def split_waves(count: int, waves: int) -> list[int]:
