@@ -13,7 +13,7 @@ from generator.geometry import meshes
 from generator.blender import compat
 from generator.geometry.camera import T_CV_FROM_BLENDER, look_at
 from generator.library import Library
-from generator.materials import BIN_MATERIAL, TABLE_MATERIAL, distractor_material, object_material
+from generator.materials import BIN_MATERIAL, FAMILIES, TABLE_MATERIAL, distractor_material, object_material
 from generator.recipe import ObjectInstance, SceneRecipe
 from generator.recipe.distractors import Distractor
 from generator.recipe.finishes import MaterialParams
@@ -73,7 +73,45 @@ def _finished(name: str, m: MaterialParams):
         mat.node_tree.links.new(tangent.outputs["Tangent"], inputs["Tangent"])
     if m.pattern != "plain":
         _add_pattern(mat, bsdf, m)
+    if FAMILIES[m.family].thin:
+        _thin_wall(mat, bsdf, m)
     return mat, bsdf
+
+
+def _thin_wall(mat, bsdf, m: MaterialParams) -> None:
+    """A film: each face a sheet a few micrometres thick, not the surface of a solid of the film's
+    IOR (a closed bag of Principled glass would be a lens the size of the bag).
+
+    The Principled BSDF transmits at IOR 1 (light goes through each face unbent, and the material's
+    roughness blurs it like crinkled film) and reflects nothing of its own; a glossy layer reflects
+    by the Fresnel law of the film's IOR, seen from either side (Cycles' Fresnel node inverts the
+    IOR on back faces: the inside of a bag's far face is film, not glass's total internal
+    reflection). Shadow rays pass straight through, tinted, so the film casts the faint shadow it
+    does; camera rays still stop at it, so the depth and object-index passes see the film."""
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    bsdf.inputs["IOR"].default_value = 1.0
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
+    geometry = nodes.new("ShaderNodeNewGeometry")
+    ior = nodes.new("ShaderNodeMix")  # the IOR on front faces, its inverse on back faces
+    ior.data_type = "FLOAT"  # its float sockets: Factor 0, A 2, B 3, Result 0 (names repeat per data type)
+    links.new(geometry.outputs["Backfacing"], ior.inputs[0])
+    ior.inputs[2].default_value, ior.inputs[3].default_value = m.ior, 1.0 / m.ior
+    fresnel = nodes.new("ShaderNodeFresnel")
+    links.new(ior.outputs[0], fresnel.inputs["IOR"])
+    glossy = nodes.new("ShaderNodeBsdfGlossy")
+    glossy.inputs["Roughness"].default_value = m.roughness
+    film = nodes.new("ShaderNodeMixShader")
+    links.new(fresnel.outputs["Fac"], film.inputs[0])
+    links.new(bsdf.outputs["BSDF"], film.inputs[1])
+    links.new(glossy.outputs["BSDF"], film.inputs[2])
+    shadow = nodes.new("ShaderNodeBsdfTransparent")
+    shadow.inputs["Color"].default_value = (*(m.transmission * c for c in m.base_color), 1.0)
+    path = nodes.new("ShaderNodeLightPath")
+    surface = nodes.new("ShaderNodeMixShader")
+    links.new(path.outputs["Is Shadow Ray"], surface.inputs[0])
+    links.new(film.outputs["Shader"], surface.inputs[1])
+    links.new(shadow.outputs["BSDF"], surface.inputs[2])
+    links.new(surface.outputs["Shader"], nodes["Material Output"].inputs["Surface"])
 
 
 def _add_pattern(mat, bsdf, m: MaterialParams) -> None:
