@@ -102,3 +102,18 @@ def test_the_same_seed_gives_the_same_recipe_in_another_process():
                             text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip() == here
+
+
+def test_the_logistics_preset_samples_cartons_bags_and_pouches_in_alternating_waves():
+    from generator.config import load_config
+
+    path = REPO / "render_configs" / "logistics.yaml"
+    config = load_config(path)
+    library = resolve(config, str(path))
+    found = set()
+    for scene_id in range(config.dataset.scenes):
+        recipe = sample_scene_recipe(config, library, scene_id)
+        kinds = [library.template(o.template).kind for o in sorted(recipe.objects, key=lambda o: o.wave)]
+        assert "deformable" in kinds and kinds[0] == kinds[-1] == "rigid"  # bags between rigid waves
+        found |= {o.template for o in recipe.objects}
+    assert {"polybag", "pouch", "carton"} <= found

@@ -62,11 +62,12 @@ def fill_volume(library: Library, name: str, dimensions: dict) -> float:
 
 def separate_deformables(planned: list[int], deformable: list[bool]) -> list[int]:
     """Waves in which deformables drop on their own: each planned wave's rigid objects, then its
-    deformables (which drape over what those built); the last planned wave's deformables join the
-    one before, so that from two planned waves on, a rigid wave lands on the bags. Numbered in
-    that order; without deformables, the planned waves as they were."""
-    last = max(planned, default=0)
-    slots = [(last - 1 if d and wave == last and last > 0 else wave, d) for wave, d in zip(planned, deformable)]
+    deformables (which drape over what those built); deformables planned with or after the last
+    planned wave that has rigid objects join the wave before it, so that where rigid objects are
+    planned in two waves or more, a rigid wave lands on the bags. Numbered in that order; without
+    deformables, the planned waves as they were."""
+    last = max((wave for wave, d in zip(planned, deformable) if not d), default=0)
+    slots = [(last - 1 if d and wave >= last > 0 else wave, d) for wave, d in zip(planned, deformable)]
     index = {slot: k for k, slot in enumerate(sorted(set(slots)))}
     return [index[slot] for slot in slots]
 
