@@ -16,6 +16,7 @@ from generator.errors import ConfigError
 from generator.geometry import shapes
 from generator.library import object_geometry, resolve
 from generator.library.templates import parse_template
+from generator.recipe import sample_dimensions
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.pure  # no Blender: the same on both wheels, run on one (Makefile)
@@ -132,6 +133,19 @@ def test_the_shipped_deformables_are_sheets_of_plausible_mass_with_keypoints_the
         SHIPPED.symmetry_permutations(template.name)  # raises where a half turn maps no keypoint onto another
     film, towel = SHIPPED.template("polybag").cloth, SHIPPED.template("cloth").cloth
     assert film.tension_stiffness > 2 * towel.tension_stiffness and film.bending_stiffness < towel.bending_stiffness
+
+
+@pytest.mark.parametrize("name", ["polybag", "mailer", "pouch", "cloth"])
+def test_what_the_library_hands_out_keeps_keypoints_on_vertices_for_any_sampled_instance(name):
+    rng = np.random.default_rng(11)
+    for _ in range(4):
+        dims = sample_dimensions(SHIPPED.template(name), rng)
+        vertices = np.asarray(SHIPPED.mesh(name, dims).vertices)
+        _, points = SHIPPED.keypoints(name, dims)
+        assert np.linalg.norm(points[:, None] - vertices[None], axis=2).min(axis=1).max() < 1e-9
+        # the sheet's vertex order is the grid's, the same for every call (the cloth's vertices follow it)
+        assert np.array_equal(vertices, SHIPPED.render_mesh(name, dims).vertices)
+
 
 
 @pytest.mark.parametrize("change, message", [
