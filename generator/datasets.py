@@ -171,7 +171,13 @@ def _check_scene_record(dataset: DatasetReader, scene_id: int, images: dict, by_
     in_coco = {a["id"]: a for i in listed for a in by_image.get(i, [])}
     if {a["id"]: a for a in record["annotations"]} != in_coco:
         problems.append(f"scene {scene_id}: annotations differ between {dataset_files.SCENE_RECORD} and {dataset_files.ANNOTATIONS}")
+    if dataset.deformable_ids(scene_id):
+        dataset.object_meshes(scene_id)  # reads and checks each deformable's sheet (DatasetError: a problem)
     for obj in record["objects"]:
+        if obj.get("deformable"):
+            if obj["T_world_from_object"] is not None:
+                problems.append(f"scene {scene_id}: deformable object {obj['instance_id']} has a rigid pose")
+            continue
         T = np.asarray(obj["T_world_from_object"], dtype=float)
         if T.shape != (4, 4) or not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5):
             problems.append(f"scene {scene_id}: object {obj['instance_id']} has no finite rigid pose")

@@ -17,11 +17,14 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import trimesh
 import yaml
 
 import generator
 from generator.config import Config
+from generator.labels import deformed as deformed_sheets
 from generator.labels.annotate import SceneObject, ViewLabels, label_view
+from generator.labels.keypoints import keypoint_vertices
 from generator.labels.gravity import GravityLayout, gravity_layout
 from generator.labels.layout import DIFFICULTY_EMPTY
 from generator.labels.masks import view_masks
@@ -80,16 +83,27 @@ def _order_record(recipe: SceneRecipe, view_id: int, labels: ViewLabels) -> dict
                                            [o.layer for o in labels.objects], labels.edges, extra)}
 
 
+def deformed_mesh_file(scene_id: int, instance_id: int) -> str:
+    """A deformable's settled sheet (PLY, world frame, metres, the rest mesh's faces), relative to the dataset root."""
+    return f"{dataset_files.SCENES}/{dataset_files.scene_dir_name(scene_id)}/deformed_{instance_id:03d}.ply"
+
+
+def _object_record(recipe: SceneRecipe, inst, physics: PhysicsResult) -> dict:
+    """A kept object of the scene record: its rigid pose, or for a deformable none (null) and the
+    file of its settled sheet (rigid records stay as they were)."""
+    record = {"instance_id": inst.instance_id, "template": inst.template, "category_id": inst.category_id}
+    if inst.instance_id not in physics.deformed:
+        return {**record, "T_world_from_object": rounded(physics.poses[inst.instance_id])}
+    return {**record, "T_world_from_object": None, "deformable": True,
+            "deformed_mesh": deformed_mesh_file(recipe.scene_id, inst.instance_id)}
+
+
 def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityLayout, image_records: list,
                   annotation_records: list, label_summaries: dict) -> dict:
     return {
         "scene_id": recipe.scene_id,
         "recipe": recipe.to_dict(),
-        "objects": [
-            {"instance_id": i.instance_id, "template": i.template, "category_id": i.category_id,
-             "T_world_from_object": rounded(physics.poses[i.instance_id])}
-            for i in recipe.objects if i.instance_id in physics.poses
-        ],
+        "objects": [_object_record(recipe, i, physics) for i in recipe.objects if i.instance_id in physics.poses],
         "removed": [asdict(r) for r in physics.removed],
         "physics": {"waves": physics.waves},
         "gravity_layout": _gravity_record(gravity),
@@ -100,16 +114,29 @@ def _scene_record(recipe: SceneRecipe, physics: PhysicsResult, gravity: GravityL
 
 
 def scene_geometry(recipe: SceneRecipe, physics: PhysicsResult, library: Library) -> tuple[dict, object, dict]:
-    """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id."""
+    """What the labels need of a settled scene: (world meshes, bin mesh, objects), keyed by instance_id.
+
+    A deformable (its id in ``physics.deformed``) is its settled sheet: the rest mesh's faces on the
+    deformed vertices, an identity pose, its keypoints the deformed positions of the rest-mesh
+    vertices they sit on, and superquadrics fitted to the sheet here, per scene (the library's
+    are of the rest shape)."""
     meshes, objects = {}, {}
     for inst in recipe.objects:
-        if inst.instance_id in physics.poses:
-            pose = physics.poses[inst.instance_id]
-            mesh = library.mesh(inst.template, inst.dimensions)
+        if inst.instance_id not in physics.poses:
+            continue
+        pose = physics.poses[inst.instance_id]
+        mesh = library.mesh(inst.template, inst.dimensions)
+        keypoints = library.keypoints(inst.template, inst.dimensions)[1]
+        if inst.instance_id in physics.deformed:
+            on = keypoint_vertices(mesh.vertices, keypoints, inst.template)
+            mesh = deformed_sheets.deformed_mesh(mesh, physics.deformed[inst.instance_id])
+            objects[inst.instance_id] = SceneObject(inst.category_id, np.eye(4), mesh.vertices[on],
+                                                    deformed_sheets.superquadrics(mesh, library.fit_settings), True)
+        else:
             mesh.apply_transform(pose)
-            meshes[inst.instance_id] = mesh
-            objects[inst.instance_id] = SceneObject(inst.category_id, pose, library.keypoints(inst.template, inst.dimensions)[1],
+            objects[inst.instance_id] = SceneObject(inst.category_id, pose, keypoints,
                                                     library.superquadrics(inst.template, inst.dimensions))
+        meshes[inst.instance_id] = mesh
     return meshes, recipe.bin.mesh(), objects
 
 
@@ -264,6 +291,11 @@ def _write_scene(recipe: SceneRecipe, scene, physics: PhysicsResult, build_s: fl
     })
     for name, record in annotation_labels.scene_files(label_states, scene_id).items():
         atomic.write_json(partial / name, record)
+    for instance_id in sorted(physics.deformed):
+        if instance_id in meshes:
+            atomic.write_bytes(partial / Path(deformed_mesh_file(scene_id, instance_id)).name,
+                               trimesh.exchange.ply.export_ply(meshes[instance_id], encoding="binary",
+                                                               include_attributes=False))
     atomic.write_json(partial / dataset_files.SCENE_RECORD,
                       _scene_record(recipe, physics, gravity, image_records, annotation_records,
                                     annotation_labels.scene_summaries(label_states, scene_id)))

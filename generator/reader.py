@@ -14,14 +14,30 @@ from generator.config import load_config
 from generator.errors import DatasetError
 from generator.io import atomic, dataset_files
 from generator.io.jsonfile import read_json
+from generator.labels.deformed import deformed_mesh
+from generator.labels.keypoints import keypoint_vertices
 from generator.library import resolve
 
 
 def placements(record: dict) -> list[tuple[str, dict, np.ndarray]]:
-    """(template, dimensions, T_world_from_object) of a scene record's kept objects."""
+    """(template, dimensions, T_world_from_object) of a scene record's kept rigid objects (a
+    deformable has no pose: ``DatasetReader.object_meshes`` reads its settled sheet)."""
     dimensions = {o["instance_id"]: o["dimensions"] for o in record["recipe"]["objects"]}
     return [(o["template"], dimensions[o["instance_id"]], np.asarray(o["T_world_from_object"], dtype=float))
-            for o in record["objects"]]
+            for o in record["objects"] if not o.get("deformable")]
+
+
+def read_sheet(path: Path, rest: trimesh.Trimesh) -> trimesh.Trimesh:
+    """A deformable's settled sheet from its PLY (world frame), checked against its rest mesh's faces."""
+    try:
+        loaded = trimesh.load(path, file_type="ply", process=False)
+    except Exception as exc:  # trimesh raises many kinds on a damaged file
+        raise DatasetError(f"{path}: not a readable PLY mesh ({type(exc).__name__})") from exc
+    if not isinstance(loaded, trimesh.Trimesh) or loaded.faces.shape != rest.faces.shape or \
+            not np.array_equal(loaded.faces, rest.faces) or not np.isfinite(loaded.vertices).all():
+        raise DatasetError(f"{path}: not the settled sheet of its template's rest mesh (its faces differ or "
+                           f"its vertices are not finite)")
+    return deformed_mesh(rest, loaded.vertices)
 
 
 def posed_meshes(placed: list[tuple[str, dict, np.ndarray]], library) -> list:
@@ -142,13 +158,39 @@ class DatasetReader:
         recipe = {o["instance_id"]: o for o in record["recipe"]["objects"]}
         return {o["instance_id"]: recipe[o["instance_id"]] for o in record["objects"]}
 
+    def deformable_ids(self, scene_id: int) -> set[int]:
+        """The scene's deformable items (no rigid pose: docs/labels.md, "Deformable items")."""
+        return {o["instance_id"] for o in self.scene(scene_id)["objects"] if o.get("deformable")}
+
     def poses(self, scene_id: int) -> dict[int, np.ndarray]:
-        """Instance id -> T_world_from_object of each object kept in the bin."""
-        return {o["instance_id"]: np.array(o["T_world_from_object"]) for o in self.scene(scene_id)["objects"]}
+        """Instance id -> T_world_from_object of each object kept in the bin; a deformable's frame is
+        the world's (identity: its mesh, ``object_meshes``, is its settled sheet in world coordinates)."""
+        return {o["instance_id"]: np.eye(4) if o.get("deformable") else np.array(o["T_world_from_object"])
+                for o in self.scene(scene_id)["objects"]}
 
     def object_meshes(self, scene_id: int) -> dict[int, trimesh.Trimesh]:
-        """Instance id -> the object's mesh in its own frame (a copy)."""
-        return {i: self.library.mesh(o["template"], o["dimensions"]) for i, o in self.objects(scene_id).items()}
+        """Instance id -> the object's mesh in its own frame (a copy); a deformable's settled sheet
+        (world frame), read from the file its record names."""
+        sheets = {o["instance_id"]: o["deformed_mesh"] for o in self.scene(scene_id)["objects"] if o.get("deformable")}
+        meshes = {}
+        for i, o in self.objects(scene_id).items():
+            mesh = self.library.mesh(o["template"], o["dimensions"])
+            meshes[i] = read_sheet(self.file(sheets[i]), mesh) if i in sheets else mesh
+        return meshes
+
+    def keypoints(self, scene_id: int, meshes: dict[int, trimesh.Trimesh] | None = None) -> dict[int, np.ndarray]:
+        """Instance id -> (K, 3) keypoints in the object's frame (``meshes``: ``object_meshes``, read
+        when None); a deformable's are the positions of the rest-mesh vertices they sit on, on its sheet."""
+        meshes = self.object_meshes(scene_id) if meshes is None else meshes
+        deformable = self.deformable_ids(scene_id)
+        found = {}
+        for i, o in self.objects(scene_id).items():
+            points = self.library.keypoints(o["template"], o["dimensions"])[1]
+            if i in deformable:
+                rest = self.library.mesh(o["template"], o["dimensions"]).vertices
+                points = meshes[i].vertices[keypoint_vertices(rest, points, o["template"])]
+            found[i] = points
+        return found
 
     def scene_grasps(self, scene_id: int) -> dict | None:
         """The scene's grasp file (``grasps.json``), None when generated without grasp labels."""

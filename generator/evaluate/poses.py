@@ -77,11 +77,14 @@ def add_scores(points: np.ndarray, R_gt, t_gt, R_pred, t_pred) -> tuple[float, f
 
 
 def model_points(dataset: DatasetReader) -> dict[int, np.ndarray]:
-    """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S)."""
+    """Annotation id -> its object's mesh vertices in the object frame (for ADD / ADD-S), for every
+    annotation with a pose (a deformable item has none)."""
     images = {im["id"]: im for im in dataset.images}
     objects = {scene_id: dataset.objects(scene_id) for scene_id in dataset.scene_ids()}
     points = {}
     for ann in dataset.annotations:
+        if ann.get("pose") is None:
+            continue
         obj = objects[images[ann["image_id"]]["scene_id"]][ann["instance_id"]]
         points[ann["id"]] = np.asarray(dataset.library.geometry(obj["template"], obj["dimensions"]).mesh.vertices)
     return points
@@ -89,6 +92,7 @@ def model_points(dataset: DatasetReader) -> dict[int, np.ndarray]:
 
 def pose_accuracy(dataset: dict, predictions: list, model_points: dict[int, np.ndarray]) -> dict:
     """Accuracy of ADD and ADD-S below k x diameter, k in ADD_THRESHOLDS; unmatched ground truth fails.
+    Deformable items (``pose`` null) are no pose targets: a prediction for one is refused.
 
     predictions: [{annotation_id, R, t}] (one pose per ground-truth annotation);
     model_points: annotation id -> (N, 3) model points in the object frame.
@@ -105,8 +109,12 @@ def pose_accuracy(dataset: dict, predictions: list, model_points: dict[int, np.n
     unknown = sorted(set(by_annotation) - known)
     if unknown:
         raise EvaluationError(f"pose prediction for unknown annotation_id {unknown[0]}")
+    posed = [a for a in dataset["annotations"] if a.get("pose") is not None]
+    deformable = sorted(set(by_annotation) - {a["id"] for a in posed})
+    if deformable:
+        raise EvaluationError(f"pose prediction for annotation_id {deformable[0]}: a deformable item, which has no pose")
     ratios_add, ratios_adds = [], []
-    for ann in dataset["annotations"]:
+    for ann in posed:
         points = model_points[ann["id"]]
         diameter = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
         prediction = by_annotation.get(ann["id"])

@@ -55,6 +55,11 @@ EVAL_EDGE_FRACTION = 0.1  # models_eval: no edge longer than a tenth of the diam
 EVAL_MAX_SUBDIVISIONS = 10  # ... reached in at most 10 halvings (a 1000x longer edge)
 
 PER_INSTANCE_BASE = 1_000_000
+DEFORMABLES_NOTE = ("deformable items (polybags, pouches, cloth) have no rigid model or 6D pose: they are left out of "
+                    "models/, scene_gt.json, scene_gt_info.json, scene_gt_coco.json, the masks and the targets; their "
+                    "pixels stay in depth/ and rgb/, so they occlude the rigid objects' mask_visib and visib_fract "
+                    "as in the render; their masks, keypoints and settled sheets are in the dataset "
+                    "(annotations.json, scenes/*/deformed_*.ply)")
 
 
 def bop_object_id(template: ObjectTemplate, category_id: int, scene_id: int, instance_id: int) -> int:
@@ -244,6 +249,7 @@ def _write_bop(dataset: DatasetReader, out: Path, depths: dict[int, Path], sourc
         "scene_gt_info": f"the BOP toolkit's calc_gt_info (visibility: rendered model depth against depth/, "
                          f"delta {VISIB_DELTA_MM:g} mm, bop19 mode); mask/ and mask_visib/ as its calc_gt_masks",
         "binsynth_visibility": "binsynth's exact visible masks and fractions stay in the dataset's annotations.json",
+        **({"deformables": DEFORMABLES_NOTE} if any(dataset.deformable_ids(i) for i in dataset.scene_ids()) else {}),
         "lens": undistortion.record if undistortion else "pinhole: the dataset has no lens distortion",
         "toolkit_registration": _registration(dataset, models_info, views)})
     atomic.write_json(out / TARGETS_FILE, targets)
@@ -255,7 +261,10 @@ def _scene_objects(dataset: DatasetReader, scene_id: int,
     """The scene's objects; ``class_models`` (obj_id -> drawn mesh) keeps each class's model loaded
     once for the whole export (a per-instance model serves its own scene only)."""
     objects, models = {}, dict(class_models)
-    for (instance_id, obj), mesh in zip(dataset.objects(scene_id).items(), dataset.object_meshes(scene_id).values()):
+    deformable = dataset.deformable_ids(scene_id)  # no model and no pose in BOP: left out (their pixels stay in depth/)
+    rigid = {i: o for i, o in dataset.objects(scene_id).items() if i not in deformable}
+    meshes = {i: dataset.library.mesh(o["template"], o["dimensions"]) for i, o in rigid.items()}
+    for (instance_id, obj), mesh in zip(rigid.items(), meshes.values()):
         object_from_model = np.eye(4)
         object_from_model[:3, 3] = bbox_centre(mesh)
         obj_id = bop_object_id(dataset.library.template(obj["template"]), obj["category_id"], scene_id, instance_id)
@@ -324,7 +333,8 @@ def _write_scene(dataset: DatasetReader, scene_id: int, scene_dir: Path, depths:
         scene_coco["images"].append({"id": image["view_id"], "file_name": f"rgb/{stem}.jpg",
                                      "width": camera.width, "height": camera.height})
         scene_gt[view], scene_gt_info[view] = [], []
-        for gt_id, ann in enumerate(sorted(dataset.annotations_by_image.get(image["id"], []), key=lambda a: a["id"])):
+        annotations = [a for a in dataset.annotations_by_image.get(image["id"], []) if a["instance_id"] in objects]
+        for gt_id, ann in enumerate(sorted(annotations, key=lambda a: a["id"])):
             obj = objects[ann["instance_id"]]
             cam_from_object = T @ poses[ann["instance_id"]]
             pose = cam_from_object @ obj.object_from_model

@@ -20,9 +20,10 @@ their synthetic set):
 - ``<V>_camera_params.json``: the keys of their simulated sample (``camera_params``), and ``cx cy``;
 - ``<V>_scene.hdf5``: ``camera/poses_relative_to_world`` (4x4, cm), ``objects/object_id``,
   ``objects/categories``, ``objects/poses_relative_to_camera`` (N x 4 x 4, cm, origin at the
-  centre of mass), ``objects/bbox_loose`` (COCO ``[x, y, w, h]`` of the amodal mask), ``keypts/com``
+  centre of mass; all NaN for a deformable item, which has no rigid pose), ``objects/bbox_loose`` (COCO ``[x, y, w, h]`` of the amodal mask), ``keypts/com``
   and ``keypts/byhand`` (``keypts_relative_to_camera`` rows ``[index, x, y, z]`` cm in the OpenCV
-  camera frame, ``object_id``; byhand also
+  camera frame, ``object_id``; a deformable's com is its sheet's, its byhand keypoints those on its
+  settled sheet; byhand also
   ``occluded_keypts_relative_to_camera`` and ``occluded_object_id``); with grasp labels also
   ``non_colliding_grasps/`` and ``colliding_grasps/`` ``suctioncup`` and ``paralleljaw`` (see
   ``grasp_datasets``).
@@ -52,8 +53,9 @@ from generator.errors import DatasetError
 from generator.exports.common import depth_note, export_into_new_dir
 from generator.exports.metagraspnet_ids import metagraspnet_id
 from generator.exports.undistort import undistortion_for
-from generator.geometry.raster import rasterize_depth
+from generator.geometry.raster import cull_back_faces, rasterize_depth
 from generator.io import atomic, dataset_files
+from generator.labels.deformed import centre_of_mass
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png, write_rgb_png
 from generator.reader import DatasetReader, ImageCamera
 
@@ -274,6 +276,7 @@ class _Scene:
     meshes: dict[int, trimesh.Trimesh]
     keypoints: dict[int, np.ndarray]
     grasps: dict | None
+    deformable: set[int]  # their poses are the world frame's (their meshes and keypoints in world coordinates)
 
 
 def _scene(dataset: DatasetReader, scene_id: int, table: dict[int, int]) -> _Scene:
@@ -283,8 +286,8 @@ def _scene(dataset: DatasetReader, scene_id: int, table: dict[int, int]) -> _Sce
     categories = np.zeros(max(ids, default=0) + 1, np.uint16)
     for i in ids:
         categories[i] = table[objects[i]["category_id"]]
-    keypoints = {i: dataset.library.keypoints(objects[i]["template"], objects[i]["dimensions"])[1] for i in ids}
-    return _Scene(ids, categories, poses, {i: meshes[i] for i in ids}, keypoints, dataset.scene_grasps(scene_id))
+    return _Scene(ids, categories, poses, {i: meshes[i] for i in ids}, dataset.keypoints(scene_id, meshes),
+                  dataset.scene_grasps(scene_id), dataset.deformable_ids(scene_id))
 
 
 def camera_params(camera: ImageCamera, config) -> dict:
@@ -345,7 +348,8 @@ def _amodal_masks(scene: _Scene, camera: ImageCamera, instances: np.ndarray,
         else:  # not annotated here: the object alone, rasterised, plus what the render gave it
             cam_from_object = T @ scene.poses[i]
             cam = scene.meshes[i].vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
-            amodal[i - 1] = np.isfinite(rasterize_depth(cam, scene.meshes[i].faces, K, w, h)) | (instances == i)
+            amodal[i - 1] = np.isfinite(rasterize_depth(cam, scene.meshes[i].faces, K, w, h,
+                                                        cull_back_faces=cull_back_faces(scene.meshes[i]))) | (instances == i)
     return amodal
 
 
@@ -376,7 +380,8 @@ def _view_datasets(scene: _Scene, camera: ImageCamera, annotations: dict[int, di
     """The view's hdf5 datasets: camera and object poses, boxes, keypoints, grasps."""
     T, ids = camera.T_cam_from_world, scene.ids
     cam_poses = {i: _cm_pose(T @ scene.poses[i]) for i in ids}
-    com = np.array([[0.0, *cam_poses[i][:3, 3]] for i in ids]).reshape(-1, 4)
+    com = np.array([[0.0, *(cam_poses[i][:3, :3] @ centre_of_mass(scene.meshes[i]) * CM_PER_M + cam_poses[i][:3, 3]
+                            if i in scene.deformable else cam_poses[i][:3, 3])] for i in ids]).reshape(-1, 4)
     seen, hidden = [], []  # (object id, [index, x, y, z]) for keypoints shown / not shown
     for i in sorted(annotations):
         points = scene.keypoints[i] @ cam_poses[i][:3, :3].T * CM_PER_M + cam_poses[i][:3, 3]
@@ -387,7 +392,8 @@ def _view_datasets(scene: _Scene, camera: ImageCamera, annotations: dict[int, di
         "camera/poses_relative_to_world": _cm_pose(np.linalg.inv(T)),
         "objects/object_id": np.array(ids, np.int64),
         "objects/categories": scene.categories[ids].astype(np.int64),
-        "objects/poses_relative_to_camera": np.array([cam_poses[i] for i in ids]).reshape(-1, 4, 4),
+        "objects/poses_relative_to_camera": np.array([np.full((4, 4), np.nan) if i in scene.deformable else cam_poses[i]
+                                                      for i in ids]).reshape(-1, 4, 4),
         "objects/bbox_loose": loose_boxes(amodal, ids),
         "keypts/com/keypts_relative_to_camera": com,
         "keypts/com/object_id": np.array(ids, np.int64),

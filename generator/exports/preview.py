@@ -1,5 +1,7 @@
 """Previews a person can check labels with: per view an overlay PNG (masks coloured by layer,
-occlusion % on each object, occlusion edges as arrows occluder -> occluded), and a contact sheet."""
+occlusion % on each object, occlusion edges as arrows occluder -> occluded, grasps; a deformable
+item's keypoints on its settled sheet, whose placement is its label in place of a pose), and a
+contact sheet."""
 
 from __future__ import annotations
 
@@ -51,6 +53,8 @@ def overlay(rgb: np.ndarray, image: dict, annotations: list[dict], superquadrics
     for ann in annotations:
         if "grasps" in ann:
             _draw_grasps(canvas, ann["grasps"], scale)
+        if ann.get("deformable"):
+            _draw_keypoints(canvas, ann["keypoints"], scale)
     for ann in annotations:
         x, y = centres[ann["id"]]
         text = f"{100 * ann['occlusion']:.0f}%"
@@ -80,6 +84,15 @@ def _draw_grasps(canvas: np.ndarray, grasps: dict, scale: int) -> None:
         centre = tuple(int(round(c * scale)) for c in g["pixel"])
         cv2.circle(canvas, centre, 4, (0, 0, 0), -1, cv2.LINE_AA)
         cv2.circle(canvas, centre, 3, color(g["score"]), -1, cv2.LINE_AA)
+
+
+def _draw_keypoints(canvas: np.ndarray, keypoints: list, scale: int) -> None:
+    """COCO keypoint triplets: a filled magenta dot where visible (v = 2), a ring where hidden (v = 1)."""
+    for x, y, v in zip(keypoints[0::3], keypoints[1::3], keypoints[2::3]):
+        if v:
+            centre = (int(round(x * scale)), int(round(y * scale)))
+            cv2.circle(canvas, centre, 4, (0, 0, 0), -1 if v == 2 else 2, cv2.LINE_AA)
+            cv2.circle(canvas, centre, 3, (230, 40, 230), -1 if v == 2 else 1, cv2.LINE_AA)
 
 
 def _draw_superquadric(canvas: np.ndarray, part: dict, K: np.ndarray, dist: np.ndarray) -> None:

@@ -14,6 +14,13 @@ import numpy as np
 from generator.geometry.camera import project_camera
 
 NEAR_Z = 1e-4
+TWO_SIDED = "binsynth_two_sided"  # trimesh metadata key: a mesh whose back faces can show (a deformable's sheet)
+
+
+def cull_back_faces(mesh) -> bool:
+    """Whether the rasteriser may drop the mesh's back faces: only for closed rigid meshes, not for
+    a mesh marked ``TWO_SIDED`` (an open cloth, or a bag's film folded through itself)."""
+    return not mesh.metadata.get(TWO_SIDED, False)
 
 
 def rasterize_depth(vertices_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int,

@@ -13,7 +13,8 @@ def enabled(config) -> bool:
 
 def label_scene(scene):
     """``scene``: ``generator.annotations.SceneInputs``."""
-    return labelling.label_scene(scene.recipe, scene.physics, scene.library, scene.bin_mesh, scene.config.grasps)
+    return labelling.label_scene(scene.recipe, scene.physics, scene.library, scene.bin_mesh, scene.config.grasps,
+                                 scene.meshes)
 
 
 def label_view(grasps, view) -> tuple[dict[int, dict], dict[str, dict]]:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, cKDTree
 
 from generator.geometry import meshes
 from generator.grasps import models
@@ -527,3 +527,31 @@ def object_grasps(mesh: trimesh.Trimesh, settings: SamplingSettings, on_disk: bo
     if on_disk:
         meshes.store_json("grasps", key, grasps.to_dict())
     return grasps
+
+
+TAUT_AREA_RATIO = 0.9  # film under a cup seals only where its triangles keep this share of their rest area
+
+
+def sheet_grasps(sheet: trimesh.Trimesh, rest: trimesh.Trimesh, settings: SamplingSettings) -> ObjectGrasps:
+    """Suction candidates on a deformable's settled sheet (world frame), sampled with a generator
+    seeded by the sheet's content: a cup seals where the rim meets the deformed surface within the
+    seal tolerance (it is flat enough there) and where the film under the cup is taut, its
+    triangles within the cup's radius stretched to at least TAUT_AREA_RATIO of their rest area on
+    average (slack, crumpled film folds into the cup and leaks). An open sheet (a cloth) has no
+    outside: its normals are turned upwards, the side a cup reaches from. No jaw candidates: a
+    pinch on a sheet is not modelled (docs/labels.md, "Deformable items")."""
+    key = _key(meshes.mesh_digest(sheet), settings)
+    rng = np.random.default_rng(int(key[:15], 16))
+    points, normals, faces = _surface_samples(sheet, settings.suction_candidates, rng)
+    if not sheet.is_watertight:
+        normals = np.where(normals[:, 2:3] < 0, -normals, normals)
+    deviation = models.rim_deviation(sheet, points, normals, settings.suction_radius_m, settings.suction_rim_points)
+    ratio = sheet.area_faces / np.maximum(rest.area_faces, 1e-18)
+    near = cKDTree(sheet.triangles_center).query_ball_point(points, settings.suction_radius_m)
+    taut = np.array([float(np.mean(ratio[f])) if f else ratio[k] for f, k in zip(near, faces)]) >= TAUT_AREA_RATIO
+    sealed = (deviation <= settings.suction_seal_tolerance_m) & taut
+    jaw = {"jaw_centres": np.zeros((0, 3)), "jaw_rotations": np.zeros((0, 3, 3)), "jaw_contacts": np.zeros((0, 2, 3)),
+           "jaw_widths": np.zeros(0), "jaw_min_friction": np.zeros(0)}
+    raw = {"suction_points": points[sealed], "suction_normals": normals[sealed],
+           "suction_deviation": deviation[sealed], **jaw}
+    return ObjectGrasps.from_dict({k: np.round(np.asarray(v, float), DIGITS).tolist() for k, v in raw.items()})

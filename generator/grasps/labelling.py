@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from generator.geometry import meshes
-from generator.grasps.candidates import SamplingSettings, object_grasps
+from generator.labels import deformed
+from generator.grasps.candidates import SamplingSettings, object_grasps, sheet_grasps
 from generator.grasps.scene import PlacedObject, SceneGrasps, mesh_bvh, scene_grasps
 from generator.grasps.views import annotation_summary, view_grasps, world_record
 
@@ -22,14 +23,26 @@ def view_file(view_id: int) -> str:
     return f"grasps_{view_id:03d}.json"
 
 
-def label_scene(recipe, physics, library, bin_mesh, cfg) -> SceneGrasps:
-    """Candidates per object (memoised by the library by mesh content), moved to the settled poses and checked."""
+def label_scene(recipe, physics, library, bin_mesh, cfg, world_meshes: dict | None = None) -> SceneGrasps:
+    """Candidates per object (memoised by the library by mesh content), moved to the settled poses
+    and checked. A deformable's are found on its settled sheet, per scene (``world_meshes``:
+    instance_id -> world mesh, as ``pipeline.scene_geometry`` builds them; rebuilt when None)."""
     settings = SamplingSettings.from_config(cfg)
     placed = []
     for inst in recipe.objects:
         if inst.instance_id not in physics.poses:
             continue
         pose = physics.poses[inst.instance_id]
+        mass = library.mass_kg(inst.template, inst.dimensions)
+        if inst.instance_id in physics.deformed:
+            rest = library.mesh(inst.template, inst.dimensions)
+            sheet = (world_meshes or {}).get(inst.instance_id)
+            if sheet is None:
+                sheet = deformed.deformed_mesh(rest, physics.deformed[inst.instance_id])
+            # its frame is the world's; the weight hangs at the film's centre of mass
+            placed.append(PlacedObject(inst.instance_id, np.eye(4), mass, sheet, sheet_grasps(sheet, rest, settings),
+                                       centre_of_mass=deformed.centre_of_mass(sheet)))
+            continue
         geometry = library.geometry(inst.template, inst.dimensions)
         digest = meshes.mesh_digest(geometry.mesh)
         bvh = library.memoised("grasp_bvh", digest, lambda: mesh_bvh(geometry.mesh))  # a mesh class recurs
@@ -37,8 +50,7 @@ def label_scene(recipe, physics, library, bin_mesh, cfg) -> SceneGrasps:
         on_disk = library.template(inst.template).mesh is not None
         candidates = library.memoised("grasp_candidates", (digest, settings),
                                       lambda: object_grasps(geometry.mesh, settings, on_disk))
-        placed.append(PlacedObject(inst.instance_id, pose, library.mass_kg(inst.template, inst.dimensions),
-                                   geometry.mesh, candidates, bvh))
+        placed.append(PlacedObject(inst.instance_id, pose, mass, geometry.mesh, candidates, bvh))
     return scene_grasps(placed, bin_mesh, cfg)
 
 

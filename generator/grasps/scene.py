@@ -13,6 +13,7 @@ import trimesh
 
 from generator.grasps import models
 from generator.grasps.candidates import ObjectGrasps
+from generator.geometry.raster import cull_back_faces
 
 UP = np.array([0.0, 0.0, 1.0])
 TABLE_Z = 0.0  # the table's top is the world's z = 0 plane (blender/scene.py)
@@ -30,6 +31,7 @@ class PlacedObject:
     mesh: trimesh.Trimesh  # the drawn (rendered) mesh, object frame: what a robot's tool meets
     grasps: ObjectGrasps  # object frame
     bvh: fcl.BVHModel | None = None  # mesh_bvh(mesh), when the caller keeps one per mesh; else built here
+    centre_of_mass: np.ndarray | None = None  # world frame; None: the object's origin (a rigid object's)
 
 
 @dataclass
@@ -93,7 +95,8 @@ class Obstacles:
             self.names.append(obj.instance_id)
             bvh = obj.bvh if obj.bvh is not None else mesh_bvh(obj.mesh)
             self.geometry.append(fcl.CollisionObject(bvh, fcl.Transform(R, t)))
-            self.meshes.append(obj.mesh)
+            # an open sheet (a cloth) has no inside: like the bin's shell, a tool in it crosses a face
+            self.meshes.append(None if not cull_back_faces(obj.mesh) and not obj.mesh.is_watertight else obj.mesh)
             self.frames.append((R, t))
             boxes.append([world.min(axis=0), world.max(axis=0)])
         self.names.append(BIN)
@@ -184,7 +187,8 @@ def scene_grasps(objects: list[PlacedObject], bin_mesh: trimesh.Trimesh, cfg) ->
         g = obj.grasps
         points = g.suction_points @ R.T + t
         approaches = -(g.suction_normals @ R.T)
-        required = models.suction_required_force(points, approaches, t, obj.mass_kg, cfg.suction_radius_m,
+        centre = t if obj.centre_of_mass is None else obj.centre_of_mass
+        required = models.suction_required_force(points, approaches, centre, obj.mass_kg, cfg.suction_radius_m,
                                                  cfg.suction_friction, gravity)
         suction.append(dict(instance_id=np.full(len(points), obj.instance_id), position=points,
                             rotation=_frame_from_approach(approaches), width=np.zeros(len(points)),

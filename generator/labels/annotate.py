@@ -27,6 +27,9 @@ class SceneObject:
     T_world_from_object: np.ndarray
     keypoints: np.ndarray  # (K, 3) in the object frame
     superquadrics: list  # Superquadric parts in the object frame
+    # a deformable item: its frame is the world (identity pose), its keypoints and parts those of
+    # its settled sheet (generator.labels.deformed); it has no rigid pose
+    deformable: bool = False
 
 
 @dataclass(frozen=True)
@@ -42,8 +45,9 @@ class ObjectLabels:
     truncated: bool
     keypoints: list[float]
     num_keypoints: int
-    pose: dict
+    pose: dict | None  # None for a deformable item
     superquadrics: list[dict]  # canonical parts in the camera frame
+    deformable: bool = False
 
 
 def annotation_fields(labels: ObjectLabels) -> dict:
@@ -59,6 +63,7 @@ def annotation_fields(labels: ObjectLabels) -> dict:
         "num_fragments": labels.num_fragments,
         "keypoints": labels.keypoints,
         "num_keypoints": labels.num_keypoints,
+        **({"deformable": True} if labels.deformable else {}),  # rigid annotations stay as they were
         "pose": labels.pose,
         "superquadrics": labels.superquadrics,
     }
@@ -118,8 +123,10 @@ def label_view(instance_map: np.ndarray, depth: np.ndarray, masks: dict[int, Obj
             occlusion=graph.occlusion[node],
             visib_fract=round(float(m.visible.sum() / m.amodal.sum()), 6),
             layer=layer, complete=pieces <= 1, num_fragments=pieces, truncated=m.truncated,
-            keypoints=triplets, num_keypoints=count, pose=pose_record(T_cam_from_world, T_world_from_object),
+            keypoints=triplets, num_keypoints=count,
+            pose=None if obj.deformable else pose_record(T_cam_from_world, T_world_from_object),
             superquadrics=[canonical(p.transformed(T_cam_from_object)).to_record() for p in obj.superquadrics],
+            deformable=obj.deformable,
         ))
     level = layout.difficulty(layer_of, [o.occlusion for o in labelled], [o.complete for o in labelled],
                               [objects[v.instance_id].category_id for v in visible], cfg.level1_layer_limit)

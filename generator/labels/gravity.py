@@ -10,7 +10,7 @@ import numpy as np
 
 from generator.config import LabelsConfig
 from generator.labels import layout
-from generator.geometry.raster import rasterize_depth
+from generator.geometry.raster import cull_back_faces, rasterize_depth
 
 GRAVITY_PIXEL_M = 0.002  # 2 mm per pixel over the bin footprint
 
@@ -35,8 +35,8 @@ def gravity_layout(meshes: dict[int, object], half_x: float, half_y: float, cfg:
     ids = sorted(meshes)
     if not ids:  # every object left the bin
         return GravityLayout([], [], [], [])
-    alone = [rasterize_depth(meshes[i].vertices @ flip.T, meshes[i].faces, K, width, height, orthographic=True)
-             for i in ids]
+    alone = [rasterize_depth(meshes[i].vertices @ flip.T, meshes[i].faces, K, width, height, orthographic=True,
+                             cull_back_faces=cull_back_faces(meshes[i])) for i in ids]
     stack = np.stack(alone)
     nearest = np.argmin(stack, axis=0)
     seen_depth = stack.min(axis=0)

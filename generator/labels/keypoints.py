@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from generator.errors import ConfigError
 from generator.geometry.camera import project
 from generator.io.jsonfile import rounded
 
@@ -35,3 +36,21 @@ def pose_record(T_cam_from_world: np.ndarray, T_world_from_object: np.ndarray) -
     """Model-to-camera rotation and translation (metres; docs/labels.md, "Poses")."""
     T = T_cam_from_world @ T_world_from_object
     return {"R": rounded(T[:3, :3]), "t": rounded(T[:3, 3])}
+
+
+KEYPOINT_ON_VERTEX_M = 1e-9  # a deformable's keypoints are rest-mesh vertices (docs/labels.md, "Deformable items")
+
+
+def keypoint_vertices(rest_vertices: np.ndarray, keypoints: np.ndarray, template: str) -> np.ndarray:
+    """The index of the rest-mesh vertex each keypoint of a deformable sits on, so that it follows
+    the sheet; a keypoint on no vertex is an error naming the template."""
+    rest = np.asarray(rest_vertices, float)
+    found = []
+    for k, point in enumerate(np.asarray(keypoints, float)):
+        distance = np.linalg.norm(rest - point, axis=1)
+        nearest = int(np.argmin(distance)) if len(rest) else -1
+        if nearest < 0 or distance[nearest] > KEYPOINT_ON_VERTEX_M:
+            raise ConfigError(f"template {template!r}: keypoint {k} at {np.round(point, 6).tolist()} lies on no vertex "
+                             f"of its rest mesh (a deformable's keypoints must be vertices)")
+        found.append(nearest)
+    return np.asarray(found, dtype=np.int64)

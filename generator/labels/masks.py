@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from generator.geometry.camera import project_camera
-from generator.geometry.raster import mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
+from generator.geometry.raster import cull_back_faces, mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
 
 SCENE_IN_FRONT_TOLERANCE_M = 1e-4  # a surface touching the object (floor contact) does not hide it
 
@@ -58,7 +58,8 @@ def view_masks(instance_map: np.ndarray, meshes: dict[int, object], bin_mesh, K:
         alone = np.full((raster_h, raster_w), np.inf, dtype=np.float32)
         window = projected_window(cam, raster_K, raster_w, raster_h)
         if window is not None:
-            crop = rasterize_depth(cam, mesh.faces, raster_K, raster_w, raster_h, window=window)
+            crop = rasterize_depth(cam, mesh.faces, raster_K, raster_w, raster_h, window=window,
+                                   cull_back_faces=cull_back_faces(mesh))
             alone[window[0]:window[1], window[2]:window[3]] = crop
         if lens:
             alone = lens.remap_labels(alone)

@@ -25,7 +25,7 @@ from scipy.special import ndtr
 
 from generator.errors import ConfigError
 from generator.geometry.camera import backproject, project_camera
-from generator.geometry.raster import rasterize_depth, to_camera
+from generator.geometry.raster import cull_back_faces, rasterize_depth, to_camera
 from generator.schema import Section
 from generator.sensors.measurement import SensorView
 
@@ -296,8 +296,14 @@ def _blob_field(height: int, width: int, blob_px: int, rng: np.random.Generator)
 def _scene_depth(T_frame_from_world: np.ndarray, meshes: list, bin_mesh, K: np.ndarray, width: int,
                  height: int) -> np.ndarray:
     """Nearest planar depth seen by a pinhole (K, pose) of the world-frame objects (closed: back faces
-    culled) and the bin (two-sided: an authored bin may be open or single-sided); inf where none."""
+    culled; a deformable's sheet two-sided) and the bin (two-sided: an authored bin may be open or
+    single-sided); inf where none."""
     near = np.full((height, width), np.inf)
+    sheets = [mesh for mesh in meshes if not cull_back_faces(mesh)]
+    meshes = [mesh for mesh in meshes if cull_back_faces(mesh)]
+    for sheet in sheets:
+        near = np.minimum(near, rasterize_depth(to_camera(np.asarray(sheet.vertices, float), T_frame_from_world),
+                                                np.asarray(sheet.faces), K, width, height, cull_back_faces=False))
     if meshes:  # one call for all objects: the rasteriser batches triangles across meshes
         starts = np.cumsum([0] + [len(mesh.vertices) for mesh in meshes[:-1]])
         vertices = np.concatenate([np.asarray(mesh.vertices, float) for mesh in meshes])

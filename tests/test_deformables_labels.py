@@ -1,0 +1,324 @@
+"""Labels and exports on deformable items (issue 29), without Blender: the settled sheets are
+computed here (a cloth draped over a box; cans squashed and sheared into pouches by a pointwise
+map) and handed to the labels as the cloth solver hands them over (``PhysicsResult.deformed``).
+
+Checks are against independent computations: trimesh ray casts for what the camera and gravity
+see, the draping map itself for where keypoints and sheets must be, BOP's and MetaGraspNet's files
+read back."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from pycocotools import mask as mask_utils
+
+from generator.config import LabelsConfig
+from generator.errors import ConfigError
+from generator.labels.annotate import SceneObject, annotation_fields, label_view
+from generator.labels.deformed import deformed_mesh
+from generator.labels.gravity import gravity_layout
+from generator.labels.keypoints import keypoint_vertices
+from generator.labels.layout import LAYER_SECONDARY, LAYER_TOP
+from generator.labels.masks import view_masks
+from tests.test_architecture import FlatBackend
+
+pytestmark = pytest.mark.pure  # no Blender: the same on both wheels, run on one (Makefile)
+
+# --- a cloth draped over a box, seen from above ---------------------------------------------------
+
+BOX_HALF, BOX_TOP = 0.05, 0.05
+W = H = 120
+F = 150.0
+K = np.array([[F, 0.0, W / 2], [0.0, F, H / 2], [0.0, 0.0, 1.0]])
+CAMERA_Z = 0.6
+T_CAM = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, CAMERA_Z], [0, 0, 0, 1.0]])  # looks down -Z
+CLOTH_X, CLOTH_Y = (-0.13, 0.03), (-0.1, 0.1)  # it covers the box's top up to x = 0.03
+LIFT = 0.003  # the sheet rests this far above the box's top
+
+
+def drape(points: np.ndarray) -> np.ndarray:
+    """A sheet lying flat at z = 0, draped over the box: on its top inside its footprint, falling
+    off at 45 degrees outside it, down to the floor."""
+    outside = np.maximum(np.abs(points[:, :2]) - BOX_HALF, 0.0).max(axis=1)
+    z = np.maximum(BOX_TOP + LIFT - outside, LIFT)
+    return np.column_stack([points[:, :2], z])
+
+
+def cloth_rest(nx: int = 33, ny: int = 41) -> trimesh.Trimesh:
+    """An open grid sheet, wound so that its normals point DOWN (away from the camera): a
+    back-face-culling rasteriser would lose it."""
+    x, y = np.meshgrid(np.linspace(*CLOTH_X, nx), np.linspace(*CLOTH_Y, ny))
+    vertices = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    faces = []
+    for j in range(ny - 1):
+        for i in range(nx - 1):
+            a = j * nx + i
+            faces += [[a, a + nx + 1, a + 1], [a, a + nx, a + nx + 1]]
+    mesh = trimesh.Trimesh(vertices, np.array(faces), process=False)
+    assert mesh.face_normals[:, 2].max() < 0 and not mesh.is_watertight
+    return mesh
+
+
+def box_mesh() -> trimesh.Trimesh:
+    box = trimesh.creation.box((2 * BOX_HALF, 2 * BOX_HALF, BOX_TOP))
+    box.apply_translation((0, 0, BOX_TOP / 2))
+    return box
+
+
+FLOOR = trimesh.creation.box((0.6, 0.6, 0.01))
+FLOOR.apply_translation((0, 0, -0.005))
+
+
+def pixel_rays():
+    u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    directions_cam = np.column_stack([(u.ravel() - K[0, 2]) / F, (v.ravel() - K[1, 2]) / F, np.ones(u.size)])
+    R_wc = T_CAM[:3, :3].T
+    origin = -R_wc @ T_CAM[:3, 3]
+    return np.tile(origin, (len(directions_cam), 1)), directions_cam @ R_wc.T
+
+
+def ray_cast(meshes: dict):
+    """The camera's view by trimesh ray casts (independent of the rasteriser): instance map and planar depth."""
+    parts = [FLOOR] + [meshes[i] for i in sorted(meshes)]
+    owner = np.concatenate([np.full(len(m.faces), k) for k, m in zip([0] + sorted(meshes), parts)])
+    scene = trimesh.util.concatenate(parts)
+    origins, directions = pixel_rays()
+    faces = scene.ray.intersects_first(origins, directions)
+    hit = faces >= 0
+    locations, rays, tri = scene.ray.intersects_location(origins, directions, multiple_hits=False)
+    depth = np.zeros(W * H)
+    depth[rays] = (locations @ T_CAM[:3, :3].T + T_CAM[:3, 3])[:, 2]
+    instance = np.where(hit, owner[np.maximum(faces, 0)], 0)
+    return instance.reshape(H, W).astype(np.uint16), depth.reshape(H, W).astype(np.float32)
+
+
+def alone(mesh: trimesh.Trimesh) -> np.ndarray:
+    origins, directions = pixel_rays()
+    return (mesh.ray.intersects_first(origins, directions) >= 0).reshape(H, W)
+
+
+@pytest.fixture(scope="module")
+def draped():
+    rest = cloth_rest()
+    cloth = deformed_mesh(rest, drape(rest.vertices))
+    box = box_mesh()
+    instance, depth = ray_cast({1: box, 2: cloth})
+    return box, cloth, instance, depth
+
+
+def test_a_cloth_over_a_box_is_on_top_and_the_box_is_occluded(draped):
+    box, cloth, instance, depth = draped
+    masks = view_masks(instance, {1: box, 2: cloth}, FLOOR, K, T_CAM, depth=depth)
+    corner = np.array([[CLOTH_X[0], CLOTH_Y[0], 0.0]])
+    objects = {1: SceneObject(1, np.eye(4), np.zeros((0, 3)), []),
+               2: SceneObject(2, np.eye(4), drape(corner), [], deformable=True)}
+    view = label_view(instance, depth, masks, objects, K, T_CAM, 10, LabelsConfig())
+    labelled = {o.visible.instance_id: o for o in view.objects}
+    assert labelled[2].layer == LAYER_TOP and labelled[1].layer == LAYER_SECONDARY
+    ids = [o.visible.instance_id for o in view.objects]
+    edges = {(ids[e.occluder], ids[e.occluded]) for e in view.edges}
+    assert (2, 1) in edges and (1, 2) not in edges
+    # the sheet's normals face away from the camera, yet its amodal mask is what rays hit of it alone
+    cloth_alone, box_alone = alone(cloth), alone(box)
+    amodal = mask_utils.decode(labelled[2].amodal_rle).astype(bool)
+    assert (amodal ^ cloth_alone).sum() <= 0.01 * cloth_alone.sum()
+    assert np.isfinite(masks[2].alone_depth[cloth_alone]).mean() > 0.99  # rasterised two-sided
+    expected = 1 - (instance == 1).sum() / box_alone.sum()
+    assert 0.5 < expected < 0.95 and labelled[1].occlusion == pytest.approx(expected, abs=0.02)
+    # a deformable has no rigid pose; a rigid object keeps its annotation as it was
+    fields = annotation_fields(labelled[2])
+    assert fields["pose"] is None and fields["deformable"] is True
+    assert "deformable" not in annotation_fields(labelled[1]) and annotation_fields(labelled[1])["pose"]["R"]
+
+
+def test_gravity_sees_the_cloth_above_the_box():
+    rest = cloth_rest()
+    cloth, box = deformed_mesh(rest, drape(rest.vertices)), box_mesh()
+    layout = gravity_layout({1: box, 2: cloth}, 0.2, 0.2, LabelsConfig())
+    layer = dict(zip(layout.instance_ids, layout.layers))
+    occlusion = dict(zip(layout.instance_ids, layout.occlusion))
+    assert layer == {1: LAYER_SECONDARY, 2: LAYER_TOP}
+    # seen along gravity the box's footprint is its top, which the sheet covers from x = -0.05 to 0.03
+    covered = (CLOTH_X[1] + BOX_HALF) / (2 * BOX_HALF)
+    assert occlusion[1] == pytest.approx(covered, abs=0.03) and occlusion[2] == 0.0
+
+
+def test_keypoints_must_sit_on_rest_mesh_vertices():
+    rest = cloth_rest()
+    assert keypoint_vertices(rest.vertices, rest.vertices[[0, 40]], "cloth").tolist() == [0, 40]
+    with pytest.raises(ConfigError, match="'cloth'"):
+        keypoint_vertices(rest.vertices, rest.vertices[[0]] + 1e-6, "cloth")
+
+
+def test_film_seals_only_where_taut():
+    from generator.config import GraspsConfig
+    from generator.grasps.candidates import SamplingSettings, sheet_grasps
+
+    settings = SamplingSettings.from_config(GraspsConfig())
+    rest = cloth_rest()
+    sheet = deformed_mesh(rest, drape(rest.vertices))
+    grasps = sheet_grasps(sheet, rest, settings)
+    assert len(grasps.suction_points) > 0 and len(grasps.jaw_centres) == 0
+    assert (grasps.suction_normals[:, 2] > 0).all()  # an open sheet is reached from above
+    # every cup on the flat parts: the rim's deviation found on the deformed surface
+    assert (grasps.suction_deviation <= settings.suction_seal_tolerance_m).all()
+    # the same sheet from a rest shape 40% larger each way: slack film (half its rest area), no seal
+    slack = trimesh.Trimesh(rest.vertices * 1.4, rest.faces, process=False)
+    assert len(sheet_grasps(sheet, slack, settings).suction_points) == 0
+
+
+# --- through the pipeline: cans squashed into pouches -------------------------------------------
+
+def squash(points: np.ndarray, bottom: float) -> np.ndarray:
+    """A pointwise, orientation-preserving, non-rigid map: flattened to 40% of the height, sheared
+    along x and rippled."""
+    height = points[:, 2] - bottom
+    return np.column_stack([points[:, 0] + 0.3 * height, points[:, 1],
+                            bottom + 0.4 * height + 0.002 * np.sin(60 * points[:, 0])])
+
+
+class PouchBackend(FlatBackend):
+    """FlatBackend's grid of objects, every can left as a deformable: its posed rest vertices squashed,
+    its pose identity (as the cloth solver's freeze leaves it), rendered two-sided."""
+
+    def build_and_drop(self, recipe, config, library):
+        scene, physics, build_s = super().build_and_drop(recipe, config, library)
+        self.rest_keypoints = {}
+        for inst in recipe.objects:
+            if inst.template != "can":
+                continue
+            pose = physics.poses[inst.instance_id]
+            posed = self.meshes[inst.instance_id].vertices
+            physics.deformed[inst.instance_id] = squash(posed, posed[:, 2].min())
+            keypoints = library.keypoints(inst.template, inst.dimensions)[1] @ pose[:3, :3].T + pose[:3, 3]
+            self.rest_keypoints[inst.instance_id] = squash(keypoints, posed[:, 2].min())
+            physics.poses[inst.instance_id] = np.eye(4)
+            self.meshes[inst.instance_id] = deformed_mesh(self.meshes[inst.instance_id],
+                                                          physics.deformed[inst.instance_id])
+        return scene, physics, build_s
+
+
+@pytest.fixture(scope="module")
+def pouch_dataset(tmp_path_factory):
+    from generator import pipeline
+    from generator.config import validate
+    from generator.library import resolve
+
+    config = validate({"dataset": {"scenes": 1, "views_per_scene": 2, "seed": 5, "min_visible_pixels": 10},
+                       "camera": {"width": 96, "height": 72, "elevation_deg": [80, 90]},
+                       "objects": {"count": [5, 6], "classes": {"box": 1, "can": 2}},
+                       "sensor": {"depth": {"model": "structured_light"}},
+                       "grasps": {"enabled": True}}, "pouches")
+    backend = PouchBackend()
+    out = tmp_path_factory.mktemp("pouches") / "dataset"
+    pipeline.generate(config, resolve(config), out, backend=backend)
+    return out, backend
+
+
+def _json(path):
+    return json.loads(path.read_text())
+
+
+def test_a_deformable_has_no_rigid_pose_and_its_keypoints_follow_the_sheet(pouch_dataset):
+    from generator.reader import DatasetReader
+
+    root, backend = pouch_dataset
+    coco = _json(root / "annotations.json")
+    scene = _json(root / "scenes" / "000000" / "scene.json")
+    pouches = {o["instance_id"] for o in scene["objects"] if o["template"] == "can"}
+    assert pouches and len(pouches) < len(scene["objects"])
+    for obj in scene["objects"]:
+        if obj["instance_id"] in pouches:
+            assert obj["T_world_from_object"] is None and obj["deformable"] is True
+        else:
+            assert "deformable" not in obj and len(obj["T_world_from_object"]) == 4
+    reader = DatasetReader(root)
+    sheets = reader.object_meshes(0)
+    for i in pouches:
+        np.testing.assert_allclose(sheets[i].vertices, _expected_sheet(backend, i), atol=1e-6)
+    images = {im["id"]: im for im in coco["images"]}
+    seen = 0
+    for ann in coco["annotations"]:
+        if ann["instance_id"] not in pouches:
+            assert "deformable" not in ann and ann["pose"] is not None
+            continue
+        assert ann["deformable"] is True and ann["pose"] is None
+        camera = images[ann["image_id"]]["camera"]
+        Kc, T = np.array(camera["K"]), np.array(camera["T_cam_from_world"])
+        cam = backend.rest_keypoints[ann["instance_id"]] @ T[:3, :3].T + T[:3, 3]
+        uv = cam[:, :2] / cam[:, 2:] * [Kc[0, 0], Kc[1, 1]] + Kc[:2, 2]
+        mask = mask_utils.decode(ann["segmentation"]).astype(bool)
+        for k, (x, y, v) in enumerate(zip(ann["keypoints"][0::3], ann["keypoints"][1::3], ann["keypoints"][2::3])):
+            if v == 2:  # a visible keypoint lies where the draping map put its vertex, on the item's visible mask
+                assert (x, y) == pytest.approx(tuple(uv[k]), abs=2e-3) and mask[int(y), int(x)]
+                seen += 1
+        parts = ann["superquadrics"]
+        assert len(parts) == 1 and all(np.isfinite(parts[0]["t"]))
+    assert seen > 0
+
+
+def _expected_sheet(backend, instance_id):
+    return backend.meshes[instance_id].vertices
+
+
+def test_suction_grasps_lie_on_the_settled_sheet(pouch_dataset):
+    root, backend = pouch_dataset
+    grasps = _json(root / "scenes" / "000000" / "grasps.json")
+    scene = _json(root / "scenes" / "000000" / "scene.json")
+    pouches = {o["instance_id"] for o in scene["objects"] if o.get("deformable")}
+    on_pouches = [g for g in grasps["suction"] if g["instance_id"] in pouches]
+    assert on_pouches and not [g for g in grasps["parallel_jaw"] if g["instance_id"] in pouches]
+    for g in on_pouches:
+        sheet = backend.meshes[g["instance_id"]]
+        _, distance, _ = trimesh.proximity.closest_point(sheet, np.array([g["position"]]))
+        assert distance[0] < 1e-6
+
+
+def test_validate_exports_and_evaluators_accept_deformables(pouch_dataset, tmp_path):
+    import h5py
+
+    from generator.datasets import validate_dataset
+    from generator.evaluate.metrics import EvaluationError, evaluate
+    from generator.evaluate.poses import model_points, pose_accuracy
+    from generator.exports import EXPORTERS
+    from generator.exports.preview import write_previews
+    from generator.reader import DatasetReader
+
+    root, _ = pouch_dataset
+    assert validate_dataset(root) == []
+    coco = _json(root / "annotations.json")
+    scene = _json(root / "scenes" / "000000" / "scene.json")
+    pouches = {o["instance_id"] for o in scene["objects"] if o.get("deformable")}
+    rigid = [a for a in coco["annotations"] if a["instance_id"] not in pouches]
+
+    EXPORTERS["bop"].export(root, tmp_path / "bop", "ground_truth")
+    bop_scene = tmp_path / "bop" / "train_pbr" / "000000"
+    gt = _json(bop_scene / "scene_gt.json")
+    info = _json(bop_scene / "scene_gt_info.json")
+    assert sum(len(v) for v in gt.values()) == len(rigid) == sum(len(v) for v in info.values())
+    models = _json(tmp_path / "bop" / "models" / "models_info.json")
+    assert not {str(1_000_000 + i) for i in pouches} & set(models)
+    assert "deformables" in _json(tmp_path / "bop" / "export_info.json")
+
+    EXPORTERS["metagraspnet"].export(root, tmp_path / "mgn", "ground_truth")
+    with h5py.File(tmp_path / "mgn" / "scene0" / "0_scene.hdf5") as f:
+        ids = f["objects/object_id"][()].tolist()
+        poses = f["objects/poses_relative_to_camera"][()]
+        for i, pose in zip(ids, poses):
+            assert np.isnan(pose).all() == (i in pouches)
+
+    result = evaluate(coco, [{"image_id": a["image_id"], "category_id": a["category_id"],
+                              "segmentation": a["segmentation"], "score": 1.0} for a in coco["annotations"]])
+    assert result["coco"]["AP"] == pytest.approx(1.0)
+    reader = DatasetReader(root)
+    perfect = [{"annotation_id": a["id"], "R": a["pose"]["R"], "t": a["pose"]["t"]} for a in rigid]
+    scores = pose_accuracy(coco, perfect, model_points(reader))
+    assert scores["ADD_accuracy_0.1d"] == 1.0 and scores["objects"] == len(rigid)
+    pouch_annotation = next(a for a in coco["annotations"] if a["instance_id"] in pouches)
+    with pytest.raises(EvaluationError, match="deformable"):
+        pose_accuracy(coco, perfect + [{"annotation_id": pouch_annotation["id"], "R": np.eye(3).tolist(),
+                                        "t": [0.0, 0.0, 0.5]}], model_points(reader))
+    assert write_previews(reader, tmp_path / "previews")
