@@ -172,7 +172,10 @@ def _check_scene_record(dataset: DatasetReader, scene_id: int, images: dict, by_
     if {a["id"]: a for a in record["annotations"]} != in_coco:
         problems.append(f"scene {scene_id}: annotations differ between {dataset_files.SCENE_RECORD} and {dataset_files.ANNOTATIONS}")
     if dataset.deformable_ids(scene_id):
-        dataset.object_meshes(scene_id)  # reads and checks each deformable's sheet (DatasetError: a problem)
+        try:
+            dataset.object_meshes(scene_id)  # reads and checks each deformable's settled sheet
+        except DatasetError as exc:
+            problems.append(f"scene {scene_id}: {exc}")
     for obj in record["objects"]:
         if obj.get("deformable"):
             if obj["T_world_from_object"] is not None:

@@ -178,6 +178,11 @@ class DatasetReader:
             meshes[i] = read_sheet(self.file(sheets[i]), mesh) if i in sheets else mesh
         return meshes
 
+    def world_meshes(self, scene_id: int) -> dict[int, trimesh.Trimesh]:
+        """Instance id -> the object's mesh where it settled (world frame), rigid or deformable."""
+        poses = self.poses(scene_id)
+        return {i: mesh.apply_transform(poses[i]) for i, mesh in self.object_meshes(scene_id).items()}
+
     def keypoints(self, scene_id: int, meshes: dict[int, trimesh.Trimesh] | None = None) -> dict[int, np.ndarray]:
         """Instance id -> (K, 3) keypoints in the object's frame (``meshes``: ``object_meshes``, read
         when None); a deformable's are the positions of the rest-mesh vertices they sit on, on its sheet."""

@@ -322,3 +322,17 @@ def test_validate_exports_and_evaluators_accept_deformables(pouch_dataset, tmp_p
         pose_accuracy(coco, perfect + [{"annotation_id": pouch_annotation["id"], "R": np.eye(3).tolist(),
                                         "t": [0.0, 0.0, 0.5]}], model_points(reader))
     assert write_previews(reader, tmp_path / "previews")
+
+
+def test_validate_names_a_damaged_sheet(pouch_dataset, tmp_path):
+    import shutil
+
+    from generator.datasets import validate_dataset
+
+    root, _ = pouch_dataset
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    sheet = sorted((copy / "scenes" / "000000").glob("deformed_*.ply"))[0]
+    sheet.write_bytes(sheet.read_bytes()[:200])
+    problems = validate_dataset(copy)
+    assert problems and all(sheet.name in p for p in problems), problems

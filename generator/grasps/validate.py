@@ -199,9 +199,7 @@ def check_scene(dataset, scene_id: int) -> list[str]:
     problems += _summary_problems(f"scene {scene_id}: {dataset_files.SCENE_RECORD}", summary, table)
     recipes = dataset.objects(scene_id)
     if all(isinstance(o.get("template"), str) and isinstance(o.get("dimensions"), dict) for o in recipes.values()):
-        poses = dataset.poses(scene_id)
-        meshes = {i: mesh.apply_transform(poses[i]) for i, mesh in dataset.object_meshes(scene_id).items()}
-        problems += _off_surface(where, table, meshes)
+        problems += _off_surface(where, table, dataset.world_meshes(scene_id))
     else:
         problems.append(f"scene {scene_id}: {dataset_files.SCENE_RECORD}: recipe.objects: expected a template name "
                         f"and dimensions per object (the contacts were not checked)")

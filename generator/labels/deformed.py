@@ -5,6 +5,8 @@ superquadrics fitted to it per scene."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import trimesh
 
@@ -34,8 +36,10 @@ def centre_of_mass(mesh: trimesh.Trimesh) -> np.ndarray:
 
 def superquadrics(mesh: trimesh.Trimesh, settings: FitSettings) -> list:
     """One superquadric fitted to the deformed sheet's surface with the library's fitting (world
-    frame, canonical). A deformed shape never recurs, so it is fitted per scene, on fewer samples
-    than a mesh class's cached fit (the fitting's coarse subsample, so no refinement pass: 1.5-5 s a
-    sheet on a loaded 2-core machine) and without its convex decomposition (which needs a closed mesh)."""
+    frame, canonical). A deformed shape never recurs, so it is fitted per scene, cheaper than a mesh
+    class's cached fit: on the fitting's coarse subsample (so no refinement pass), without the
+    similarity-switch rounds (on draped sheets and squashed bags they found no better minimum, at
+    twice the cost) and without a convex decomposition (which needs a closed mesh): about 2.4 s a
+    1500-vertex sheet on a loaded 2-core machine, 5.5 s with the switch rounds."""
     points, _ = trimesh.sample.sample_surface(mesh, settings.coarse_points, seed=FIT_SEED)
-    return [canonical(fit_superquadric(points, settings).sq)]
+    return [canonical(fit_superquadric(points, replace(settings, switch_rounds=0)).sq)]
