@@ -180,24 +180,35 @@ def squash(points: np.ndarray, bottom: float) -> np.ndarray:
                             bottom + 0.4 * height + 0.002 * np.sin(60 * points[:, 0])])
 
 
+HOVER_M = 0.02  # the first pouch lies this far above the first box's top, over its +x end
+
+
 class PouchBackend(FlatBackend):
     """FlatBackend's grid of objects, every can left as a deformable: its posed rest vertices squashed,
-    its pose identity (as the cloth solver's freeze leaves it), rendered two-sided."""
+    its pose identity (as the cloth solver's freeze leaves it), rendered two-sided. The first pouch is
+    moved over the first box's +x end, HOVER_M above it, so that it hides part of the box."""
 
     def build_and_drop(self, recipe, config, library):
         scene, physics, build_s = super().build_and_drop(recipe, config, library)
-        self.rest_keypoints = {}
+        self.rest_keypoints, self.covered_box = {}, None
+        boxes = [i.instance_id for i in recipe.objects if i.template == "box"]
         for inst in recipe.objects:
             if inst.template != "can":
                 continue
             pose = physics.poses[inst.instance_id]
             posed = self.meshes[inst.instance_id].vertices
-            physics.deformed[inst.instance_id] = squash(posed, posed[:, 2].min())
-            keypoints = library.keypoints(inst.template, inst.dimensions)[1] @ pose[:3, :3].T + pose[:3, 3]
-            self.rest_keypoints[inst.instance_id] = squash(keypoints, posed[:, 2].min())
+            sheet = squash(posed, posed[:, 2].min())
+            keypoints = squash(library.keypoints(inst.template, inst.dimensions)[1] @ pose[:3, :3].T + pose[:3, 3],
+                               posed[:, 2].min())
+            if boxes and self.covered_box is None:
+                self.covered_box = boxes[0]
+                box = self.meshes[boxes[0]].bounds
+                shift = np.array([box[1, 0], box[:, 1].mean(), box[1, 2] + HOVER_M]) - \
+                    np.array([*sheet[:, :2].mean(axis=0), sheet[:, 2].min()])
+                sheet, keypoints = sheet + shift, keypoints + shift
+            physics.deformed[inst.instance_id], self.rest_keypoints[inst.instance_id] = sheet, keypoints
             physics.poses[inst.instance_id] = np.eye(4)
-            self.meshes[inst.instance_id] = deformed_mesh(self.meshes[inst.instance_id],
-                                                          physics.deformed[inst.instance_id])
+            self.meshes[inst.instance_id] = deformed_mesh(self.meshes[inst.instance_id], sheet)
         return scene, physics, build_s
 
 
@@ -287,7 +298,7 @@ def test_validate_exports_and_evaluators_accept_deformables(pouch_dataset, tmp_p
     from generator.exports.preview import write_previews
     from generator.reader import DatasetReader
 
-    root, _ = pouch_dataset
+    root, backend = pouch_dataset
     assert validate_dataset(root) == []
     coco = _json(root / "annotations.json")
     scene = _json(root / "scenes" / "000000" / "scene.json")
@@ -302,6 +313,14 @@ def test_validate_exports_and_evaluators_accept_deformables(pouch_dataset, tmp_p
     models = _json(tmp_path / "bop" / "models" / "models_info.json")
     assert not {str(1_000_000 + i) for i in pouches} & set(models)
     assert "deformables" in _json(tmp_path / "bop" / "export_info.json")
+    # the pouch over the box stays in depth/: BOP's visibility of the box agrees with binsynth's exact one
+    covered = [a for a in rigid if a["instance_id"] == backend.covered_box]
+    assert covered and max(a["visib_fract"] for a in covered) < 0.9
+    for ann in covered:
+        image = next(im for im in coco["images"] if im["id"] == ann["image_id"])
+        order = sorted(a["id"] for a in rigid if a["image_id"] == ann["image_id"])
+        entry = info[str(image["view_id"])][order.index(ann["id"])]
+        assert entry["visib_fract"] == pytest.approx(ann["visib_fract"], abs=0.05)
 
     EXPORTERS["metagraspnet"].export(root, tmp_path / "mgn", "ground_truth")
     with h5py.File(tmp_path / "mgn" / "scene0" / "0_scene.hdf5") as f:
@@ -321,7 +340,22 @@ def test_validate_exports_and_evaluators_accept_deformables(pouch_dataset, tmp_p
     with pytest.raises(EvaluationError, match="deformable"):
         pose_accuracy(coco, perfect + [{"annotation_id": pouch_annotation["id"], "R": np.eye(3).tolist(),
                                         "t": [0.0, 0.0, 0.5]}], model_points(reader))
-    assert write_previews(reader, tmp_path / "previews")
+    # the preview draws a deformable's visible keypoints (magenta dots) where the annotation puts them
+    from generator.io.images import read_rgb_png
+
+    write_previews(reader, tmp_path / "previews")
+    dots = 0
+    for ann in coco["annotations"]:
+        if ann["instance_id"] not in pouches:
+            continue
+        image = next(im for im in coco["images"] if im["id"] == ann["image_id"])
+        picture = read_rgb_png(tmp_path / "previews" / f"overlay_{image['scene_id']:06d}_{image['view_id']:03d}.png")
+        scale = picture.shape[1] // image["width"]
+        for x, y, v in zip(ann["keypoints"][0::3], ann["keypoints"][1::3], ann["keypoints"][2::3]):
+            if v == 2:
+                pixel = picture[int(round(y * scale)), int(round(x * scale))].astype(int)
+                dots += int(np.abs(pixel - [230, 40, 230]).max() <= 30)
+    assert dots > 0
 
 
 def test_validate_names_a_damaged_sheet(pouch_dataset, tmp_path):

@@ -58,7 +58,8 @@ PER_INSTANCE_BASE = 1_000_000
 DEFORMABLES_NOTE = ("deformable items (polybags, pouches, cloth) have no rigid model or 6D pose: they are left out of "
                     "models/, scene_gt.json, scene_gt_info.json, scene_gt_coco.json, the masks and the targets; their "
                     "pixels stay in depth/ and rgb/, so they occlude the rigid objects' mask_visib and visib_fract "
-                    "as in the render; their masks, keypoints and settled sheets are in the dataset "
+                    "in the toolkit's visibility test (within its 15 mm delta a sheet lying on an object hides "
+                    "nothing of it); their masks, keypoints and settled sheets are in the dataset "
                     "(annotations.json, scenes/*/deformed_*.ply)")
 
 
