@@ -15,7 +15,7 @@ from generator.grasps import validate as grasp_files
 from generator.io import dataset_files
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from generator.library import resolve
-from generator.reader import DatasetReader
+from generator.reader import DatasetReader, is_deformable
 
 BLANK_RGB_SPREAD = 2  # an RGB view whose pixel values span at most this is blank (a failed render)
 
@@ -177,7 +177,7 @@ def _check_scene_record(dataset: DatasetReader, scene_id: int, images: dict, by_
         except DatasetError as exc:
             problems.append(f"scene {scene_id}: {exc}")
     for obj in record["objects"]:
-        if obj.get("deformable"):
+        if is_deformable(obj):
             if obj["T_world_from_object"] is not None:
                 problems.append(f"scene {scene_id}: deformable object {obj['instance_id']} has a rigid pose")
             continue

@@ -19,12 +19,18 @@ from generator.labels.keypoints import keypoint_vertices
 from generator.library import resolve
 
 
+def is_deformable(obj) -> bool:
+    """Whether a scene record's object entry is a deformable item's (no rigid pose). Anything but a
+    mapping is not, so a damaged entry fails where its fields are read, as a malformed record."""
+    return isinstance(obj, dict) and obj.get("deformable") is True
+
+
 def placements(record: dict) -> list[tuple[str, dict, np.ndarray]]:
     """(template, dimensions, T_world_from_object) of a scene record's kept rigid objects (a
     deformable has no pose: ``DatasetReader.object_meshes`` reads its settled sheet)."""
     dimensions = {o["instance_id"]: o["dimensions"] for o in record["recipe"]["objects"]}
     return [(o["template"], dimensions[o["instance_id"]], np.asarray(o["T_world_from_object"], dtype=float))
-            for o in record["objects"] if not o.get("deformable")]
+            for o in record["objects"] if not is_deformable(o)]
 
 
 def read_sheet(path: Path, rest: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -160,18 +166,18 @@ class DatasetReader:
 
     def deformable_ids(self, scene_id: int) -> set[int]:
         """The scene's deformable items (no rigid pose: docs/labels.md, "Deformable items")."""
-        return {o["instance_id"] for o in self.scene(scene_id)["objects"] if o.get("deformable")}
+        return {o["instance_id"] for o in self.scene(scene_id)["objects"] if is_deformable(o)}
 
     def poses(self, scene_id: int) -> dict[int, np.ndarray]:
         """Instance id -> T_world_from_object of each object kept in the bin; a deformable's frame is
         the world's (identity: its mesh, ``object_meshes``, is its settled sheet in world coordinates)."""
-        return {o["instance_id"]: np.eye(4) if o.get("deformable") else np.array(o["T_world_from_object"])
+        return {o["instance_id"]: np.eye(4) if is_deformable(o) else np.array(o["T_world_from_object"])
                 for o in self.scene(scene_id)["objects"]}
 
     def object_meshes(self, scene_id: int) -> dict[int, trimesh.Trimesh]:
         """Instance id -> the object's mesh in its own frame (a copy); a deformable's settled sheet
         (world frame), read from the file its record names."""
-        sheets = {o["instance_id"]: o["deformed_mesh"] for o in self.scene(scene_id)["objects"] if o.get("deformable")}
+        sheets = {o["instance_id"]: o["deformed_mesh"] for o in self.scene(scene_id)["objects"] if is_deformable(o)}
         meshes = {}
         for i, o in self.objects(scene_id).items():
             mesh = self.library.mesh(o["template"], o["dimensions"])
