@@ -15,7 +15,7 @@ import pytest
 import trimesh
 from pycocotools import mask as mask_utils
 
-from generator.config import LabelsConfig
+from generator.config import LabelsConfig, validate as validate_config
 from generator.errors import ConfigError
 from generator.labels.annotate import SceneObject, annotation_fields, label_view
 from generator.labels.deformed import deformed_mesh
@@ -212,20 +212,21 @@ class PouchBackend(FlatBackend):
         return scene, physics, build_s
 
 
+POUCHES = validate_config({"dataset": {"scenes": 1, "views_per_scene": 2, "seed": 5, "min_visible_pixels": 10},
+                           "camera": {"width": 96, "height": 72, "elevation_deg": [80, 90]},
+                           "objects": {"count": [5, 6], "classes": {"box": 1, "can": 2}},
+                           "sensor": {"depth": {"model": "structured_light"}},
+                           "grasps": {"enabled": True}}, "pouches")
+
+
 @pytest.fixture(scope="module")
 def pouch_dataset(tmp_path_factory):
     from generator import pipeline
-    from generator.config import validate
     from generator.library import resolve
 
-    config = validate({"dataset": {"scenes": 1, "views_per_scene": 2, "seed": 5, "min_visible_pixels": 10},
-                       "camera": {"width": 96, "height": 72, "elevation_deg": [80, 90]},
-                       "objects": {"count": [5, 6], "classes": {"box": 1, "can": 2}},
-                       "sensor": {"depth": {"model": "structured_light"}},
-                       "grasps": {"enabled": True}}, "pouches")
     backend = PouchBackend()
     out = tmp_path_factory.mktemp("pouches") / "dataset"
-    pipeline.generate(config, resolve(config), out, backend=backend)
+    pipeline.generate(POUCHES, resolve(POUCHES), out, backend=backend)
     return out, backend
 
 
@@ -370,3 +371,24 @@ def test_validate_names_a_damaged_sheet(pouch_dataset, tmp_path):
     sheet.write_bytes(sheet.read_bytes()[:200])
     problems = validate_dataset(copy)
     assert problems and all(sheet.name in p for p in problems), problems
+
+
+def test_labels_on_deformables_are_the_same_bytes_in_a_fresh_process(pouch_dataset, tmp_path):
+    """Sheets, per-scene superquadric fits and suction candidates are seeded by content: the same
+    inputs give the same files in another process."""
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    root, _ = pouch_dataset
+    script = ("import sys\nfrom pathlib import Path\nfrom generator import pipeline\n"
+              "from generator.library import resolve\nfrom tests.test_deformables_labels import PouchBackend, POUCHES\n"
+              "pipeline.generate(POUCHES, resolve(POUCHES), Path(sys.argv[1]), backend=PouchBackend())\n")
+    result = subprocess.run([sys.executable, "-c", script, str(tmp_path / "again")], cwd=REPO, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    files = [p for p in sorted(root.rglob("*")) if p.is_file() and p.name not in ("manifest.json", "timing.json")]
+    assert any(p.suffix == ".ply" for p in files)
+    for path in files:
+        assert path.read_bytes() == (tmp_path / "again" / path.relative_to(root)).read_bytes(), path

@@ -112,7 +112,8 @@ def pose_accuracy(dataset: dict, predictions: list, model_points: dict[int, np.n
     posed = [a for a in dataset["annotations"] if a.get("pose") is not None]
     deformable = sorted(set(by_annotation) - {a["id"] for a in posed})
     if deformable:
-        raise EvaluationError(f"pose prediction for annotation_id {deformable[0]}: a deformable item, which has no pose")
+        raise EvaluationError(f"pose prediction for annotation_id {deformable[0]}: a deformable item, "
+                              f"which has no pose")
     ratios_add, ratios_adds = [], []
     for ann in posed:
         points = model_points[ann["id"]]

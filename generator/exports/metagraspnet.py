@@ -20,10 +20,11 @@ their synthetic set):
 - ``<V>_camera_params.json``: the keys of their simulated sample (``camera_params``), and ``cx cy``;
 - ``<V>_scene.hdf5``: ``camera/poses_relative_to_world`` (4x4, cm), ``objects/object_id``,
   ``objects/categories``, ``objects/poses_relative_to_camera`` (N x 4 x 4, cm, origin at the
-  centre of mass; all NaN for a deformable item, which has no rigid pose), ``objects/bbox_loose`` (COCO ``[x, y, w, h]`` of the amodal mask), ``keypts/com``
-  and ``keypts/byhand`` (``keypts_relative_to_camera`` rows ``[index, x, y, z]`` cm in the OpenCV
-  camera frame, ``object_id``; a deformable's com is its sheet's, its byhand keypoints those on its
-  settled sheet; byhand also
+  centre of mass; all NaN for a deformable item, which has no rigid pose), ``objects/bbox_loose``
+  (COCO ``[x, y, w, h]`` of the amodal mask), ``keypts/com`` and ``keypts/byhand``
+  (``keypts_relative_to_camera`` rows ``[index, x, y, z]`` cm in the OpenCV camera frame,
+  ``object_id``; a deformable's com is its sheet's, its byhand keypoints those on its settled
+  sheet; byhand also
   ``occluded_keypts_relative_to_camera`` and ``occluded_object_id``); with grasp labels also
   ``non_colliding_grasps/`` and ``colliding_grasps/`` ``suctioncup`` and ``paralleljaw`` (see
   ``grasp_datasets``).
@@ -348,8 +349,8 @@ def _amodal_masks(scene: _Scene, camera: ImageCamera, instances: np.ndarray,
         else:  # not annotated here: the object alone, rasterised, plus what the render gave it
             cam_from_object = T @ scene.poses[i]
             cam = scene.meshes[i].vertices @ cam_from_object[:3, :3].T + cam_from_object[:3, 3]
-            amodal[i - 1] = np.isfinite(rasterize_depth(cam, scene.meshes[i].faces, K, w, h,
-                                                        cull_back_faces=cull_back_faces(scene.meshes[i]))) | (instances == i)
+            alone = rasterize_depth(cam, scene.meshes[i].faces, K, w, h, cull_back_faces=cull_back_faces(scene.meshes[i]))
+            amodal[i - 1] = np.isfinite(alone) | (instances == i)
     return amodal
 
 

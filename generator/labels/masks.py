@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from generator.geometry.camera import project_camera
-from generator.geometry.raster import cull_back_faces, mesh_depth_in_camera, projected_window, rasterize_depth, to_camera
+from generator.geometry.raster import (cull_back_faces, mesh_depth_in_camera, projected_window, rasterize_depth,
+                                      to_camera)
 
 SCENE_IN_FRONT_TOLERANCE_M = 1e-4  # a surface touching the object (floor contact) does not hide it
 
