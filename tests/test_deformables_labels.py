@@ -392,3 +392,20 @@ def test_labels_on_deformables_are_the_same_bytes_in_a_fresh_process(pouch_datas
     assert any(p.suffix == ".ply" for p in files)
     for path in files:
         assert path.read_bytes() == (tmp_path / "again" / path.relative_to(root)).read_bytes(), path
+
+
+def test_a_deformable_whose_keypoint_is_on_no_vertex_is_refused_naming_its_template():
+    from generator import pipeline
+    from generator.library import resolve
+    from generator.recipe import sample_scene_recipe
+
+    config = validate_config({"objects": {"count": [1, 1], "classes": {"box": 1}}}, "boxes")
+    library = resolve(config)
+    recipe = sample_scene_recipe(config, library, 0)
+    backend = FlatBackend()
+    _, physics, _ = backend.build_and_drop(recipe, config, library)
+    box = recipe.objects[0].instance_id
+    physics.deformed[box] = backend.meshes[box].vertices  # a box's top_center keypoint is no vertex of its mesh
+    physics.poses[box] = np.eye(4)
+    with pytest.raises(ConfigError, match="'box'.*no vertex"):
+        pipeline.scene_geometry(recipe, physics, library)
