@@ -51,6 +51,6 @@ def keypoint_vertices(rest_vertices: np.ndarray, keypoints: np.ndarray, template
         nearest = int(np.argmin(distance)) if len(rest) else -1
         if nearest < 0 or distance[nearest] > KEYPOINT_ON_VERTEX_M:
             raise ConfigError(f"template {template!r}: keypoint {k} at {np.round(point, 6).tolist()} lies on no vertex "
-                             f"of its rest mesh (a deformable's keypoints must be vertices)")
+                              f"of its rest mesh (a deformable's keypoints must be vertices)")
         found.append(nearest)
     return np.asarray(found, dtype=np.int64)
