@@ -15,7 +15,7 @@ from generator.grasps import validate as grasp_files
 from generator.io import dataset_files
 from generator.io.images import read_depth_exr, read_instance_png, read_rgb_png
 from generator.library import resolve
-from generator.reader import DatasetReader
+from generator.reader import DatasetReader, is_deformable
 
 BLANK_RGB_SPREAD = 2  # an RGB view whose pixel values span at most this is blank (a failed render)
 
@@ -171,7 +171,16 @@ def _check_scene_record(dataset: DatasetReader, scene_id: int, images: dict, by_
     in_coco = {a["id"]: a for i in listed for a in by_image.get(i, [])}
     if {a["id"]: a for a in record["annotations"]} != in_coco:
         problems.append(f"scene {scene_id}: annotations differ between {dataset_files.SCENE_RECORD} and {dataset_files.ANNOTATIONS}")
+    if dataset.deformable_ids(scene_id):
+        try:
+            dataset.object_meshes(scene_id)  # reads and checks each deformable's settled sheet
+        except DatasetError as exc:
+            problems.append(f"scene {scene_id}: {exc}")
     for obj in record["objects"]:
+        if is_deformable(obj):
+            if obj["T_world_from_object"] is not None:
+                problems.append(f"scene {scene_id}: deformable object {obj['instance_id']} has a rigid pose")
+            continue
         T = np.asarray(obj["T_world_from_object"], dtype=float)
         if T.shape != (4, 4) or not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5):
             problems.append(f"scene {scene_id}: object {obj['instance_id']} has no finite rigid pose")
