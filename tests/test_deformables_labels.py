@@ -35,7 +35,7 @@ F = 150.0
 K = np.array([[F, 0.0, W / 2], [0.0, F, H / 2], [0.0, 0.0, 1.0]])
 CAMERA_Z = 0.6
 T_CAM = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, CAMERA_Z], [0, 0, 0, 1.0]])  # looks down -Z
-CLOTH_X, CLOTH_Y = (-0.13, 0.03), (-0.1, 0.1)  # it covers the box's top up to x = 0.03
+CLOTH_X, CLOTH_Y = (-0.13, 0.0), (-0.1, 0.1)  # it covers the box's top up to x = 0
 LIFT = 0.003  # the sheet rests this far above the box's top
 
 
@@ -127,7 +127,7 @@ def test_a_cloth_over_a_box_is_on_top_and_the_box_is_occluded(draped):
     assert (amodal ^ cloth_alone).sum() <= 0.01 * cloth_alone.sum()
     assert np.isfinite(masks[2].alone_depth[cloth_alone]).mean() > 0.99  # rasterised two-sided
     expected = 1 - (instance == 1).sum() / box_alone.sum()
-    assert 0.5 < expected < 0.95 and labelled[1].occlusion == pytest.approx(expected, abs=0.02)
+    assert 0.3 < expected < 0.95 and labelled[1].occlusion == pytest.approx(expected, abs=0.02)
     # a deformable has no rigid pose; a rigid object keeps its annotation as it was
     fields = annotation_fields(labelled[2])
     assert fields["pose"] is None and fields["deformable"] is True
@@ -141,7 +141,7 @@ def test_gravity_sees_the_cloth_above_the_box():
     layer = dict(zip(layout.instance_ids, layout.layers))
     occlusion = dict(zip(layout.instance_ids, layout.occlusion))
     assert layer == {1: LAYER_SECONDARY, 2: LAYER_TOP}
-    # seen along gravity the box's footprint is its top, which the sheet covers from x = -0.05 to 0.03
+    # seen along gravity the box's footprint is its top, which the sheet covers from x = -0.05 to 0
     covered = (CLOTH_X[1] + BOX_HALF) / (2 * BOX_HALF)
     assert occlusion[1] == pytest.approx(covered, abs=0.03) and occlusion[2] == 0.0
 
@@ -409,3 +409,33 @@ def test_a_deformable_whose_keypoint_is_on_no_vertex_is_refused_naming_its_templ
     physics.poses[box] = np.eye(4)
     with pytest.raises(ConfigError, match="'box'.*no vertex"):
         pipeline.scene_geometry(recipe, physics, library)
+
+
+def test_a_cloth_blocks_the_cups_on_the_box_it_covers_and_takes_cups_itself():
+    from generator.config import GraspsConfig
+    from generator.grasps.candidates import SamplingSettings, object_grasps, sheet_grasps
+    from generator.grasps.scene import PlacedObject, scene_grasps
+    from generator.labels.deformed import centre_of_mass
+
+    cfg = GraspsConfig()
+    settings = SamplingSettings.from_config(cfg)
+    rest = cloth_rest()
+    cloth = deformed_mesh(rest, drape(rest.vertices))
+    box = trimesh.creation.box((2 * BOX_HALF, 2 * BOX_HALF, BOX_TOP))  # object frame: origin at its centre
+    pose = np.eye(4)
+    pose[2, 3] = BOX_TOP / 2
+    grasps = scene_grasps([PlacedObject(1, pose, 0.3, box, object_grasps(box, settings, False)),
+                           PlacedObject(2, np.eye(4), 0.05, cloth, sheet_grasps(cloth, rest, settings),
+                                        centre_of_mass=centre_of_mass(cloth))], FLOOR, cfg)
+    suction = grasps.suction
+    on_top = suction.reachable & (suction.position[:, 2] > BOX_TOP - 1e-6)
+    box_top = on_top & (suction.instance_id == 1)
+    under = box_top & (suction.position[:, 0] < CLOTH_X[1] - cfg.suction_radius_m)
+    clear = box_top & (suction.position[:, 0] > CLOTH_X[1] + cfg.suction_radius_m)
+    assert under.any() and clear.any()
+    assert all(2 in suction.blocked_by[k] for k in np.flatnonzero(under))  # the cloth lies on them
+    assert not any(2 in suction.blocked_by[k] for k in np.flatnonzero(clear))
+    # cups on the cloth over the box's top: held by nothing but the cloth, and kept
+    cloth_top = on_top & (suction.instance_id == 2) & (np.abs(suction.position[:, :2]) < BOX_HALF - 0.015).all(axis=1) \
+        & (suction.position[:, 0] < CLOTH_X[1] - 0.015)
+    assert cloth_top.any() and suction.kept[cloth_top].all()

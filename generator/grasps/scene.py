@@ -122,33 +122,45 @@ class Obstacles:
     def hits(self, parts: list[tuple]) -> list:
         """What the gripper touches, in a stable order (instance ids by increasing id, then "bin",
         "table"). A part is (fcl geometry, rotation, centre, half extents of a box around it in
-        its own frame)."""
+        its own frame[, held]): one with ``held`` (an instance id) is tested against the other
+        objects only (the seal ring's space, where the held surface is the seal test's business)."""
         found = set()
-        for geometry, rotation, centre, half in parts:
+        for geometry, rotation, centre, half, *held in parts:
             gripper = fcl.CollisionObject(geometry, fcl.Transform(rotation, centre))
             reach = np.abs(rotation) @ half
             lo, hi = centre - reach, centre + reach
             overlap = np.all((self.boxes[:, 0] <= hi) & (self.boxes[:, 1] >= lo), axis=1)
             for k in np.flatnonzero(overlap):
                 name = self.names[k]
+                if held and (name == held[0] or not isinstance(name, int)):
+                    continue
                 if name not in found and (fcl.collide(self.geometry[k], gripper, fcl.CollisionRequest(),
                                                       fcl.CollisionResult()) or self._inside(k, centre, lo, hi)):
                     found.add(name)
-            if lo[2] <= TABLE_Z and TABLE not in found and fcl.collide(
+            if not held and lo[2] <= TABLE_Z and TABLE not in found and fcl.collide(
                     self.table, gripper, fcl.CollisionRequest(), fcl.CollisionResult()):
                 found.add(TABLE)
         return sorted(n for n in found if isinstance(n, int)) + [n for n in (BIN, TABLE) if n in found]
 
 
-def suction_tool(cfg, contact: np.ndarray, rotation: np.ndarray) -> list:
+SEAL_GAP_M = 0.0005  # the seal ring's space starts this far off the contact
+
+
+def suction_tool(cfg, contact: np.ndarray, rotation: np.ndarray, held: int | None = None) -> list:
     """The cup (a cylinder of the rim's radius, lifted off the surface by the seal tolerance plus
     a millimetre, so that only the seal ring below it meets the held object) and the shaft above
-    it, along -approach."""
+    it, along -approach. With ``held`` also the seal ring's space below the cup (from SEAL_GAP_M
+    off the contact), which no other object may take: a sheet lying on the held object (a cloth
+    on a box) covers the contact, and the cup would seal on the sheet instead."""
     up = -rotation[:, 0]
     # fcl cylinders lie along their local z: turn z onto the tool axis (a right-handed frame)
     frame = np.stack([rotation[:, 2], rotation[:, 1], up], axis=1)
     lift = cfg.suction_seal_tolerance_m + 0.001
     parts = []
+    if held is not None:
+        length = lift - SEAL_GAP_M
+        parts.append((fcl.Cylinder(cfg.suction_radius_m, length), frame, contact + up * (SEAL_GAP_M + length / 2),
+                      np.array([cfg.suction_radius_m, cfg.suction_radius_m, length / 2]), held))
     start = lift
     for radius, length in ((cfg.suction_radius_m, cfg.suction_cup_height_m),
                            (cfg.suction_shaft_radius_m, cfg.suction_shaft_length_m)):
@@ -217,5 +229,5 @@ def scene_grasps(objects: list[PlacedObject], bin_mesh: trimesh.Trimesh, cfg) ->
     # Neither tool may pass through the object it holds: a cup on a lying mug's inner wall would
     # send its shaft through the far wall.
     return SceneGrasps(
-        assemble(suction, lambda k, m: suction_tool(cfg, m["position"][k], m["rotation"][k])),
+        assemble(suction, lambda k, m: suction_tool(cfg, m["position"][k], m["rotation"][k], int(m["instance_id"][k]))),
         assemble(jaw, lambda k, m: jaw_tool(cfg, m["position"][k], m["rotation"][k], float(m["width"][k]))))
