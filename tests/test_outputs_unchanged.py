@@ -6,7 +6,8 @@ tests/data/flat_dataset_digests.json.
 The digests were first written by the code before issue 25's restructure (commit 2895a0e), which
 left them unchanged; they were rewritten since, on purpose, by issues 26-28 (the exports' lens,
 visibility and MetaGraspNet fields, exact jaw contacts, collisions against the drawn meshes) and by
-issue 30 (each image record says what rendered it: `render_device`, null on this backend). A
+issue 30 (each image record says what rendered it: `render_device`, null on this backend; the
+config default of render.samples, 6, in config.yaml and run.json). A
 change that alters outputs on purpose regenerates them (run `_digests` below from a shell) and says
 so in its commit."""
 
