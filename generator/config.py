@@ -286,6 +286,9 @@ class PhysicsConfig(Section):
                                                  "settle speeds for 2 s (they stop jittering and cost nothing)")
     freeze_settled_waves: bool = Field(True, description="while a wave drops, only it and the wave below move; "
                                                          "older settled waves are passive colliders")
+    cloth_quality: int = Field(5, ge=1, le=50, description="deformable waves: Blender's cloth solver steps per frame")
+    cloth_collision_quality: int = Field(2, ge=1, le=20, description="deformable waves: collision passes per "
+                                                                     "cloth step (fewer let film through thin parts)")
 
     @model_validator(mode="after")
     def _settling_fits(self):

@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 import trimesh
 
-from generator.blender import compat, devices, physics, render, scene as scene_build, stereo
+from generator.blender import cloth, compat, devices, physics, render, scene as scene_build, stereo
 from generator.config import Config
 from generator.geometry.lens import lens_for
 from generator.library import Library
@@ -167,7 +167,8 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
     start = time.perf_counter()
     passive, bodies = bodies_of(built, recipe, library)
     instance_ids = {obj.name: instance_id for instance_id, obj in objects.items()}
-    proxies = [p.name for p in (physics.add_hull_proxy(obj) for obj in objects.values()) if p is not None]
+    rigid = [objects[i.instance_id] for i in recipe.objects if not library.is_deformable(i.template)]
+    proxies = [p.name for p in (physics.add_hull_proxy(obj) for obj in rigid) if p is not None]
     world = physics.DropWorld(scene, bodies, passive, config.physics)
     try:
         return _drop_waves(world, objects, instance_ids, recipe, config, library, start)
@@ -192,57 +193,142 @@ def place_wave(objects: dict, spawn: dict, base: float) -> None:
         scene_build.place(objects[instance_id], (x, y, base + dz), quaternion)
 
 
+def _position(obj, sheets: set) -> np.ndarray:
+    """Where an object is judged in or out of the bin: its centre of mass, or a frozen sheet's
+    vertex centroid (its transform is the identity)."""
+    return _world_vertices(obj).mean(axis=0) if obj in sheets else scene_build.object_matrix_world(obj)[:3, 3]
+
+
 def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, recipe: SceneRecipe, config: Config,
                 library: Library, start: float) -> PhysicsResult:
     cfg = config.physics
-    thinnest = _thinnest_piece_m(objects.values())
+    sheets = {objects[i.instance_id] for i in recipe.objects if library.is_deformable(i.template)}
+    rigid = [o for o in objects.values() if o not in sheets]
+    thinnest = _thinnest_piece_m(rigid) if rigid else 0.0
     gone = _outside_mask(recipe)
 
     removed: list[RemovedObject] = []
     kept: dict[int, list] = {}  # wave -> its objects still in the bin
     waves: list[dict] = []
+    deformed: dict[int, np.ndarray] = {}
     for wave in sorted({i.wave for i in recipe.objects}):
+        # a wave's rigid members drop first, then its deformable ones drape over them
         members = [i for i in recipe.objects if i.wave == wave]
-        lower = [o for w, objs in kept.items() for o in objs]
-        moving = kept.get(wave - 1, []) if cfg.freeze_settled_waves else lower
-        frozen = [o for o in lower if o not in moving]
-        base = spawn_base_z(recipe, lower)
-        before = {o.name: o.matrix_world.copy() for o in moving}
-        spawn = {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in members}
-        frames = 0
-        for attempt in range(cfg.redrops + 1):
-            if attempt:  # the failed try may have shifted the pile below: start from it as it was
-                spawn = redrop_spawn(config, library, recipe, wave, attempt)
-                for obj in moving:
-                    obj.matrix_world = before[obj.name]
-            place_wave(objects, spawn, base)
-            with compat.silenced_output():
-                report = physics.simulate_wave(world, moving + [objects[i.instance_id] for i in members], frozen,
-                                               wave, thinnest, gone)
-            frames += report.frames
-            if report.settled:
-                break
-        waves.append({"wave": wave, "objects": len(members), "frames": frames, "settled": report.settled,
-                      "redrops": attempt, "substeps": report.substeps})
-        if not report.settled:
-            raise UnsettledScene(f"wave {wave} did not settle within {cfg.max_frames} "
-                                 f"frames in {cfg.redrops + 1} drops", waves, time.perf_counter() - start)
-        # Objects that left the bin are removed now, so later waves neither wait for nor land on them.
-        kept[wave] = [objects[i.instance_id] for i in members]
-        for objs in kept.values():
-            for obj in list(objs):
-                reason = outside_bin_reason(scene_build.object_matrix_world(obj)[:3, 3], recipe)
-                if reason:
-                    objs.remove(obj)
-                    removed.append(RemovedObject(instance_ids[obj.name], reason))
-                    world.forget(obj)
-                    _remove(obj)
+        for group in ([i for i in members if objects[i.instance_id] not in sheets],
+                      [i for i in members if objects[i.instance_id] in sheets]):
+            if not group:
+                continue
+            lower = [o for w, objs in kept.items() for o in objs]
+            if objects[group[0].instance_id] in sheets:
+                record = _drape_wave(world, objects, recipe, config, library, wave, group, lower, sheets, gone)
+            else:
+                record = _rigid_wave(world, objects, recipe, config, library, wave, group, lower, kept, sheets,
+                                     thinnest, gone)
+            waves.append(record)
+            if not record["settled"]:
+                raise UnsettledScene(f"wave {wave} did not settle within {cfg.max_frames} "
+                                     f"frames in {cfg.redrops + 1} drops", waves, time.perf_counter() - start)
+            # Objects that left the bin are removed now, so later waves neither wait for nor land on them.
+            kept.setdefault(wave, []).extend(objects[i.instance_id] for i in group)
+            for objs in kept.values():
+                for obj in list(objs):
+                    reason = outside_bin_reason(_position(obj, sheets), recipe)
+                    if reason:
+                        objs.remove(obj)
+                        removed.append(RemovedObject(instance_ids[obj.name], reason))
+                        world.forget(obj)
+                        world.passive.pop(obj, None)
+                        deformed.pop(instance_ids[obj.name], None)
+                        _remove(obj)
+                    elif obj in sheets and instance_ids[obj.name] not in deformed:
+                        deformed[instance_ids[obj.name]] = _world_vertices(obj)
+                        # later rigid waves land on its settled shape
+                        world.passive[obj] = "MESH"
 
     poses = {instance_ids[o.name]: scene_build.object_matrix_world(o) for objs in kept.values() for o in objs}
     if not poses:
         raise SceneError(f"scene {recipe.scene_id}: every object ended outside the bin")
     removed.sort(key=lambda r: r.instance_id)
-    return PhysicsResult(dict(sorted(poses.items())), removed, waves, time.perf_counter() - start)
+    return PhysicsResult(dict(sorted(poses.items())), removed, waves, time.perf_counter() - start,
+                         dict(sorted(deformed.items())))
+
+
+def _rigid_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, config: Config, library: Library,
+                wave: int, members: list, lower: list, kept: dict, sheets: set, thinnest: float, gone) -> dict:
+    """Drop a wave's rigid ``members`` onto the pile ``lower``; frozen sheets are passive colliders of
+    the world and never move again."""
+    cfg = config.physics
+    moving = kept.get(wave - 1, []) if cfg.freeze_settled_waves else lower
+    moving = [o for o in moving if o not in sheets]
+    frozen = [o for o in lower if o not in moving and o not in sheets]
+    base = spawn_base_z(recipe, lower)
+    before = {o.name: o.matrix_world.copy() for o in moving}
+    spawn = {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in members}
+    frames = 0
+    for attempt in range(cfg.redrops + 1):
+        if attempt:  # the failed try may have shifted the pile below: start from it as it was
+            spawn = _only(redrop_spawn(config, library, recipe, wave, attempt), members)
+            for obj in moving:
+                obj.matrix_world = before[obj.name]
+        place_wave(objects, spawn, base)
+        with compat.silenced_output():
+            report = physics.simulate_wave(world, moving + [objects[i.instance_id] for i in members], frozen,
+                                           wave, thinnest, gone)
+        frames += report.frames
+        if report.settled:
+            break
+    return {"wave": wave, "objects": len(members), "frames": frames, "settled": report.settled,
+            "redrops": attempt, "substeps": report.substeps}
+
+
+def _only(spawn: dict, members: list) -> dict:
+    return {i.instance_id: spawn[i.instance_id] for i in members}
+
+
+def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, config: Config, library: Library,
+                wave: int, members: list, lower: list, frozen_sheets: set, gone) -> dict:
+    """Drape a wave of deformable ``members`` over the pile ``lower`` with Blender's cloth solver and
+    freeze each where it came to rest (``cloth.freeze``). Bullet's bodies do not feel cloth, so the
+    rigid world is closed meanwhile: the pile holds still, a collider of the sheets (one-way)."""
+    cfg = config.physics
+    world.close()
+    sheets = [objects[i.instance_id] for i in members]
+    for obj, member in zip(sheets, members):
+        expected = len(library.mesh(member.template, member.dimensions).vertices)
+        if len(obj.data.vertices) != expected:  # the labels read deformed[i] in the rest mesh's vertex order
+            raise SceneError(f"{member.template}: its Blender mesh has {len(obj.data.vertices)} vertices, "
+                             f"its rest mesh {expected}")
+    colliders = [o for o in [*world.passive, *lower] if o not in sheets]
+    # a collider has one friction for every sheet: the wave's mean
+    friction = float(np.mean([library.template(i.template).cloth.friction for i in members]))
+    for obj in colliders:
+        cloth.add_collider(obj, friction)
+    base = spawn_base_z(recipe, lower)
+    spawn = {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in members}
+    frames = 0
+    for attempt in range(cfg.redrops + 1):
+        if attempt:
+            spawn = _only(redrop_spawn(config, library, recipe, wave, attempt), members)
+        for obj in sheets:
+            cloth.remove_cloth(obj)  # a new modifier: the last try's cache is not read back
+        place_wave(objects, spawn, base)
+        for obj, member in zip(sheets, members):
+            template = library.template(member.template)
+            cloth.make_cloth(obj, template.cloth, world.bodies[obj.name].mass_kg, cfg, cfg.max_frames)
+        with compat.silenced_output():
+            run, settled = cloth.simulate(world.scene, sheets, cfg, gone)
+        frames += run
+        if settled:
+            break
+    shapes = [cloth.world_vertices(o) for o in sheets]  # all read before any sheet loses its cloth
+    for obj, vertices in zip(sheets, shapes):
+        cloth.freeze(obj, vertices)
+    for obj in colliders:  # frozen sheets keep theirs; the rest go back to plain rigid bodies
+        if obj not in frozen_sheets:
+            cloth.remove_collider(obj)
+    world.scene.frame_set(1)
+    return {"wave": wave, "objects": len(members), "frames": frames, "settled": settled, "redrops": attempt,
+            "substeps": cfg.cloth_quality, "deformable": True}
 
 
 def render_views(scene, recipe: SceneRecipe, config: Config, scratch_dir: str) -> Iterator[RenderedView]:
