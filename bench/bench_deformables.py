@@ -1,0 +1,162 @@
+"""Benchmark: the cost of deformable waves (Blender's cloth solver); prints one JSON line.
+
+``curve``: one wave of 1, 2, 4 and 6 pouches dropped into the empty euro container: cloth seconds
+(wall and CPU of this process), frames, seconds per frame and per item and frame.
+
+``logistics``: 20 rigid parts (boxes, cans, bottles; waves 0 and 2) and 6 pouches (wave 1) against
+the same scene with each pouch replaced by a rigid box of its size, at the same spawn poses: the
+drop's seconds (wall and CPU), frames per wave, and their ratio (target: at most 2).
+
+The pouch is a user mesh marked ``kind: deformable`` in its sidecar (a closed flattened box of 386
+vertices, 120 x 80 x 12 mm, 30 g, pressure 5, friction 40), standing in for the shipped bags.
+
+    .venv/bin/python bench/bench_deformables.py [--scenes 2] [--skip-curve] [--skip-logistics] [--redrops 2] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+import trimesh  # noqa: E402
+import yaml  # noqa: E402
+
+from bench_output import emit  # noqa: E402
+
+from generator.config import validate  # noqa: E402
+from generator.library import resolve  # noqa: E402
+from generator.recipe import sample_scene_recipe  # noqa: E402
+
+POUCH_SIZE_M = (0.12, 0.08, 0.012)
+POUCH_SIDECAR = {"kind": "deformable", "mass_kg": 0.03, "cloth": {"friction": 40, "pressure": 5}}
+RIGID_CLASSES = {"box": 1, "can": 1, "bottle": 1}
+CURVE = (1, 2, 4, 6)
+
+
+def pouch_folder(folder: Path) -> Path:
+    trimesh.creation.box(POUCH_SIZE_M).subdivide().subdivide().subdivide().export(folder / "pouch.obj")
+    (folder / "pouch.yaml").write_text(yaml.safe_dump(POUCH_SIDECAR))
+    return folder
+
+
+REDROPS = {"redrops": 2}  # --redrops sets it
+
+
+def scene_config(folder: Path, classes: dict, count: int, waves: int, seed: int):
+    return validate({"dataset": {"scenes": 1, "seed": seed}, "physics": REDROPS,
+                     "objects": {"classes": classes, "mesh_paths": [str(folder)], "count": [count, count],
+                                 "waves": waves}}, "bench")
+
+
+@contextlib.contextmanager
+def timed_cloth():
+    """Within it, each cloth run's (wall, CPU) seconds are appended to the list it yields."""
+    from generator.blender import cloth
+
+    simulate, runs = cloth.simulate, []
+
+    def timed(*args):
+        wall, cpu = time.perf_counter(), time.process_time()
+        try:
+            return simulate(*args)
+        finally:
+            runs.append((time.perf_counter() - wall, time.process_time() - cpu))
+    cloth.simulate = timed
+    try:
+        yield runs
+    finally:
+        cloth.simulate = simulate
+
+
+def drop(recipe, config, library) -> dict:
+    """The drop's figures; a scene that does not settle gives its settle record up to that wave."""
+    from generator.backend import UnsettledScene
+    from generator.blender import backend
+
+    with timed_cloth() as runs:
+        wall, cpu = time.perf_counter(), time.process_time()
+        try:
+            _, result, _ = backend.build_and_drop(recipe, config, library)
+            waves, kept = result.waves, {"kept": len(result.poses), "deformed": len(result.deformed)}
+        except UnsettledScene as unsettled:
+            waves, kept = unsettled.waves, {"unsettled": str(unsettled)}
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return {"seconds": round(wall, 2), "cpu_seconds": round(cpu, 2),
+            "cloth_seconds": round(sum(w for w, _ in runs), 2), "cloth_cpu_seconds": round(sum(c for _, c in runs), 2),
+            "waves": [{k: w[k] for k in ("wave", "objects", "frames", "settled", "redrops")}
+                      | {"deformable": w.get("deformable", False)} for w in waves], **kept}
+
+
+def curve(folder: Path, seed: int) -> list[dict]:
+    points = []
+    for n in CURVE:
+        config = scene_config(folder, {"pouch": 1}, n, 1, seed)
+        library = resolve(config)
+        figures = drop(sample_scene_recipe(config, library, 0), config, library)
+        frames = figures["waves"][0]["frames"]
+        points.append({"pouches": n, "frames": frames, "settled": figures["waves"][0]["settled"],
+                       "redrops": figures["waves"][0]["redrops"], "cloth_seconds": figures["cloth_seconds"],
+                       "cloth_cpu_seconds": figures["cloth_cpu_seconds"],
+                       "seconds_per_frame": round(figures["cloth_seconds"] / frames, 4),
+                       "seconds_per_item_frame": round(figures["cloth_seconds"] / frames / n, 4)})
+    return points
+
+
+def logistics_recipes(folder: Path, seed: int):
+    """(config, library, recipe with 6 pouches, the same with 6 rigid boxes in their place)."""
+    rigid_config = scene_config(folder, RIGID_CLASSES, 20, 2, seed)
+    pouch_config = scene_config(folder, {"pouch": 1}, 6, 1, seed)
+    box_config = scene_config(folder, {"box": 1}, 6, 1, seed)
+    config = scene_config(folder, {**RIGID_CLASSES, "pouch": 1}, 26, 3, seed)
+    library = resolve(config)
+    rigid = sample_scene_recipe(rigid_config, library, 0)
+    pouches = sample_scene_recipe(pouch_config, library, 0).objects
+    boxes = sample_scene_recipe(box_config, library, 0).objects
+    parts = [replace(o, wave=2 * o.wave) for o in rigid.objects]  # waves 0 and 2
+    size = dict(zip(("length_m", "width_m", "height_m"), POUCH_SIZE_M))
+    bags = [replace(p, instance_id=21 + k, wave=1) for k, p in enumerate(pouches)]
+    stand_ins = [replace(b, instance_id=21 + k, wave=1, dimensions=size, spawn_offset=p.spawn_offset,
+                         spawn_quaternion=p.spawn_quaternion) for k, (b, p) in enumerate(zip(boxes, pouches))]
+    return config, library, replace(rigid, objects=parts + bags), replace(rigid, objects=parts + stand_ins)
+
+
+def logistics(folder: Path, scenes: int) -> list[dict]:
+    rows = []
+    for seed in range(scenes):
+        config, library, with_bags, with_boxes = logistics_recipes(folder, seed)
+        bags, boxes = drop(with_bags, config, library), drop(with_boxes, config, library)
+        rows.append({"seed": seed, "deformable": bags, "rigid_boxes": boxes,
+                     "ratio": round(bags["seconds"] / boxes["seconds"], 2),
+                     "cpu_ratio": round(bags["cpu_seconds"] / boxes["cpu_seconds"], 2)})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=2)
+    parser.add_argument("--skip-curve", action="store_true")
+    parser.add_argument("--skip-logistics", action="store_true")
+    parser.add_argument("--redrops", type=int, default=2, help="physics.redrops (fewer bound the bench's time)")
+    parser.add_argument("--out", type=Path, help="also write the JSON line here")
+    args = parser.parse_args()
+    REDROPS["redrops"] = args.redrops
+    report: dict = {"bench": "deformables", "redrops": args.redrops}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = pouch_folder(Path(tmp))
+        if not args.skip_curve:
+            report["curve"] = curve(folder, 1)
+        if not args.skip_logistics:
+            report["logistics"] = logistics(folder, args.scenes)
+    emit(report, args.out)
+
+
+if __name__ == "__main__":
+    main()
