@@ -1,9 +1,6 @@
-"""Deformable items in the drop (real bpy, Blender's cloth solver): a pouch drapes over a box without
-passing through it, a rigid part dropped after it lands on it, and the same recipe gives the same
-deformed vertices in another process.
-
-The pouch is a user mesh marked ``kind: deformable`` in its sidecar: a closed flattened box of
-about 400 vertices (a few hundred, as the shipped bags have), so each drop takes seconds."""
+"""Deformable items in the drop (real bpy, Blender's cloth solver): a shipped pouch drapes over a box
+without passing through it, a rigid part dropped after it lands on it, and the same recipe gives
+the same deformed vertices in another process. One pouch and two boxes: each drop takes seconds."""
 
 from __future__ import annotations
 
@@ -16,49 +13,43 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-import yaml
 
 from generator.config import validate
 from generator.library import resolve
 from generator.recipe import sample_scene_recipe
 
 REPO = Path(__file__).resolve().parent.parent
-POUCH_SIZE_M = (0.12, 0.08, 0.012)
-BOX_DIMS = {"length_m": 0.08, "width_m": 0.06, "height_m": 0.05}  # the pouch overhangs it by 2 cm a side
+BOX_DIMS = {"length_m": 0.08, "width_m": 0.06, "height_m": 0.05}  # the pouch overhangs it
 PART_DIMS = {"length_m": 0.06, "width_m": 0.04, "height_m": 0.025}
-# A sheet keeps Blender's collision distance (its thickness_m, 2 mm by default, plus the collider's
-# 1 mm) from what it lies on: a vertex is never meant to be inside the box. 1 mm of the distance
-# may be given up to the solver's last step before the collision pass pushes it back out.
+# A sheet keeps Blender's collision distance (its thickness_m, 1.5 mm for the pouch, plus the
+# collider's 1 mm) from what it lies on: a vertex is never meant to be inside the box. 1 mm of the
+# distance may be given up to the solver's last step before the collision pass pushes it back out.
 PENETRATION_TOLERANCE_M = 0.001
-
-
-def pouch_config(folder: Path, seed: int = 3) -> dict:
-    """A scene of three: a box on the floor (wave 0), the pouch over it (wave 1), a small box on
-    top (wave 2); spawned by hand above the bin's centre."""
-    mesh = trimesh.creation.box(POUCH_SIZE_M).subdivide().subdivide().subdivide()
-    mesh.export(folder / "pouch.obj")
-    (folder / "pouch.yaml").write_text(yaml.safe_dump({"kind": "deformable", "mass_kg": 0.03, "cloth": {"friction": 40, "pressure": 5}}))
-    return {"dataset": {"scenes": 1, "views_per_scene": 1, "seed": seed},
-            "objects": {"classes": {"box": 1, "pouch": 1}, "mesh_paths": [str(folder)], "count": [3, 3], "waves": 3}}
+CONFIG = {"dataset": {"scenes": 1, "views_per_scene": 1, "seed": 3},
+          "objects": {"classes": {"box": 1, "pouch": 1}, "count": [4, 4]}}
 
 
 def pouch_recipe(config, library):
-    recipe = sample_scene_recipe(config, library, 0)
+    """A scene of three: a box on the floor (wave 0), a pouch over it (wave 1, lying as the recipe
+    spawns it), a small box on top (wave 2); each spawned just above the one below, over the bin's
+    centre."""
+    recipe = next(r for r in (sample_scene_recipe(config, library, k) for k in range(20))
+                  if {"box", "pouch"} <= {i.template for i in r.objects})
     cx, cy = recipe.bin.centre_xy()
     rigid, sheet = (next(i for i in recipe.objects if i.template == name) for name in ("box", "pouch"))
     flat = (1.0, 0.0, 0.0, 0.0)
     objects = [replace(rigid, instance_id=1, dimensions=BOX_DIMS, wave=0, spawn_offset=(cx, cy, 0.03),
                        spawn_quaternion=flat),
-               replace(sheet, instance_id=2, wave=1, spawn_offset=(cx + 0.005, cy, 0.02), spawn_quaternion=flat),
+               replace(sheet, instance_id=2, wave=1, spawn_offset=(cx + 0.005, cy, 0.02)),
                replace(rigid, instance_id=3, dimensions=PART_DIMS, wave=2, spawn_offset=(cx, cy, 0.03),
                        spawn_quaternion=flat)]
-    return replace(recipe, objects=objects, spawn_base="pile")  # each wave spawns just above the one below
+    return replace(recipe, objects=objects, spawn_base="pile")
 
 
-def drop(folder: Path):
+def drop():
     from generator.blender import backend
 
-    config = validate(pouch_config(folder), "pouch test")
+    config = validate(CONFIG, "pouch test")
     library = resolve(config)
     recipe = pouch_recipe(config, library)
     _, result, _ = backend.build_and_drop(recipe, config, library)
@@ -66,8 +57,8 @@ def drop(folder: Path):
 
 
 @pytest.fixture(scope="module")
-def dropped(tmp_path_factory):
-    return drop(tmp_path_factory.mktemp("pouch"))
+def dropped():
+    return drop()
 
 
 def posed(library, instance, pose) -> trimesh.Trimesh:
@@ -83,6 +74,7 @@ def test_a_pouch_dropped_on_a_box_ends_on_top_of_it_not_through_it(dropped):
     box = posed(library, recipe.objects[0], result.poses[1])
     vertices = result.deformed[2]
     rest = library.mesh("pouch", recipe.objects[1].dimensions)
+    thickness = float(rest.extents.min())
     assert vertices.shape == rest.vertices.shape
     np.testing.assert_array_equal(result.poses[2], np.identity(4))  # frozen in world coordinates
     # trimesh's signed distance is positive inside the box: no vertex of the deformed film is
@@ -93,7 +85,7 @@ def test_a_pouch_dropped_on_a_box_ends_on_top_of_it_not_through_it(dropped):
     over = (np.abs(vertices[:, 0] - box.centroid[0]) < 0.03) & (np.abs(vertices[:, 1] - box.centroid[1]) < 0.02)
     assert top < vertices[over, 2].min() < top + 0.006
     # a draped sheet, not the rest mesh moved: its edges hang lower than its middle
-    assert np.ptp(vertices[:, 2]) > POUCH_SIZE_M[2] + 0.003
+    assert np.ptp(vertices[:, 2]) > thickness + 0.01
     # its edges kept near their rest lengths (Blender's springs hold the film together; a few are
     # drawn out where the film bends over the box's edges): torn or exploded film would not
     edges = rest.edges_unique
@@ -110,8 +102,8 @@ def test_a_rigid_part_dropped_after_the_pouch_lands_on_it(dropped):
     vertices = result.deformed[2]
     box = posed(library, recipe.objects[0], result.poses[1])
     # it rests on the film, not on the box through it: the padded pouch lies between them (its two
-    # films' collision distances alone are 6 mm)
-    assert part.bounds[0, 2] > box.bounds[1, 2] + 0.006
+    # films' collision distances alone are 5 mm)
+    assert part.bounds[0, 2] > box.bounds[1, 2] + 0.005
     # each point of its underside is above the film's top under it (the film's vertices within
     # 6 mm across, one or two of its ~9 mm triangles), within 2 mm: Bullet's contact margin
     # (0.5 mm) and the triangles' sag between vertices
@@ -129,16 +121,14 @@ def test_a_rigid_part_dropped_after_the_pouch_lands_on_it(dropped):
     assert part.bounds[0, 2] < vertices[near, 2].max() + 0.004
 
 
-def test_the_pile_is_the_same_across_processes_with_the_same_seed(tmp_path):
+def test_the_pile_is_the_same_across_processes_with_the_same_seed():
     script = ("import sys, numpy as np; from pathlib import Path; sys.path.insert(0, sys.argv[1]);"
               "from tests.test_deformables_physics import drop;"
-              "_, _, r = drop(Path(sys.argv[2]));"
+              "_, _, r = drop();"
               "sys.stdout.write(r.deformed[2].tobytes().hex() + ' ' + r.poses[3].tobytes().hex())")
     outputs = []
-    for k in range(2):
-        folder = tmp_path / f"run{k}"
-        folder.mkdir()
-        done = subprocess.run([sys.executable, "-c", script, str(REPO), str(folder)], capture_output=True,
+    for _ in range(2):
+        done = subprocess.run([sys.executable, "-c", script, str(REPO)], capture_output=True,
                               text=True, check=True, cwd=REPO)
         outputs.append(done.stdout.strip().splitlines()[-1])
     assert outputs[0] == outputs[1]
