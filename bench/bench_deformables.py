@@ -1,14 +1,12 @@
 """Benchmark: the cost of deformable waves (Blender's cloth solver); prints one JSON line.
 
-``curve``: one wave of 1, 2, 4 and 6 pouches dropped into the empty euro container: cloth seconds
+``curve``: one wave of 1, 2, 4 and 6 shipped pouches dropped into the empty euro container: cloth seconds
 (wall and CPU of this process), frames, seconds per frame and per item and frame.
 
-``logistics``: 20 rigid parts (boxes, cans, bottles; waves 0 and 2) and 6 pouches (wave 1) against
-the same scene with each pouch replaced by a rigid box of its size, at the same spawn poses: the
-drop's seconds (wall and CPU), frames per wave, and their ratio (target: at most 2).
-
-The pouch is a user mesh marked ``kind: deformable`` in its sidecar (a closed flattened box of 386
-vertices, 120 x 80 x 12 mm, 30 g, pressure 5, friction 40), standing in for the shipped bags.
+``logistics``: 20 rigid parts (boxes, cans, bottles; waves 0 and 2) and 6 deformables (polybags,
+pouches, mailers; wave 1) against the same scene with each deformable replaced by a rigid box of its
+rest mesh's size, at the same spawn poses: the drop's seconds (wall and CPU), frames per wave, and
+their ratio (target: at most 2).
 
     .venv/bin/python bench/bench_deformables.py [--scenes 2] [--skip-curve] [--skip-logistics] [--redrops 2] [--out FILE]
 """
@@ -18,7 +16,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -26,8 +23,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-import trimesh  # noqa: E402
-import yaml  # noqa: E402
 
 from bench_output import emit  # noqa: E402
 
@@ -35,25 +30,17 @@ from generator.config import validate  # noqa: E402
 from generator.library import resolve  # noqa: E402
 from generator.recipe import sample_scene_recipe  # noqa: E402
 
-POUCH_SIZE_M = (0.12, 0.08, 0.012)
-POUCH_SIDECAR = {"kind": "deformable", "mass_kg": 0.03, "cloth": {"friction": 40, "pressure": 5}}
 RIGID_CLASSES = {"box": 1, "can": 1, "bottle": 1}
+DEFORMABLE_CLASSES = {"polybag": 1, "pouch": 1, "mailer": 1}
 CURVE = (1, 2, 4, 6)
-
-
-def pouch_folder(folder: Path) -> Path:
-    trimesh.creation.box(POUCH_SIZE_M).subdivide().subdivide().subdivide().export(folder / "pouch.obj")
-    (folder / "pouch.yaml").write_text(yaml.safe_dump(POUCH_SIDECAR))
-    return folder
 
 
 REDROPS = {"redrops": 2}  # --redrops sets it
 
 
-def scene_config(folder: Path, classes: dict, count: int, waves: int, seed: int):
+def scene_config(classes: dict, count: int, waves: int, seed: int):
     return validate({"dataset": {"scenes": 1, "seed": seed}, "physics": REDROPS,
-                     "objects": {"classes": classes, "mesh_paths": [str(folder)], "count": [count, count],
-                                 "waves": waves}}, "bench")
+                     "objects": {"classes": classes, "count": [count, count], "waves": waves}}, "bench")
 
 
 @contextlib.contextmanager
@@ -95,10 +82,10 @@ def drop(recipe, config, library) -> dict:
                       | {"deformable": w.get("deformable", False)} for w in waves], **kept}
 
 
-def curve(folder: Path, seed: int) -> list[dict]:
+def curve(seed: int) -> list[dict]:
     points = []
     for n in CURVE:
-        config = scene_config(folder, {"pouch": 1}, n, 1, seed)
+        config = scene_config({"pouch": 1}, n, 1, seed)
         library = resolve(config)
         figures = drop(sample_scene_recipe(config, library, 0), config, library)
         frames = figures["waves"][0]["frames"]
@@ -110,28 +97,28 @@ def curve(folder: Path, seed: int) -> list[dict]:
     return points
 
 
-def logistics_recipes(folder: Path, seed: int):
-    """(config, library, recipe with 6 pouches, the same with 6 rigid boxes in their place)."""
-    rigid_config = scene_config(folder, RIGID_CLASSES, 20, 2, seed)
-    pouch_config = scene_config(folder, {"pouch": 1}, 6, 1, seed)
-    box_config = scene_config(folder, {"box": 1}, 6, 1, seed)
-    config = scene_config(folder, {**RIGID_CLASSES, "pouch": 1}, 26, 3, seed)
+def logistics_recipes(seed: int):
+    """(config, library, recipe with 6 deformables, the same with 6 rigid boxes in their place)."""
+    config = scene_config({**RIGID_CLASSES, **DEFORMABLE_CLASSES}, 26, 3, seed)
     library = resolve(config)
-    rigid = sample_scene_recipe(rigid_config, library, 0)
-    pouches = sample_scene_recipe(pouch_config, library, 0).objects
-    boxes = sample_scene_recipe(box_config, library, 0).objects
+    rigid = sample_scene_recipe(scene_config(RIGID_CLASSES, 20, 2, seed), library, 0)
+    bags = sample_scene_recipe(scene_config(DEFORMABLE_CLASSES, 6, 1, seed), library, 0).objects
+    boxes = sample_scene_recipe(scene_config({"box": 1}, 6, 1, seed), library, 0).objects
     parts = [replace(o, wave=2 * o.wave) for o in rigid.objects]  # waves 0 and 2
-    size = dict(zip(("length_m", "width_m", "height_m"), POUCH_SIZE_M))
-    bags = [replace(p, instance_id=21 + k, wave=1) for k, p in enumerate(pouches)]
-    stand_ins = [replace(b, instance_id=21 + k, wave=1, dimensions=size, spawn_offset=p.spawn_offset,
-                         spawn_quaternion=p.spawn_quaternion) for k, (b, p) in enumerate(zip(boxes, pouches))]
+    bags = [replace(b, instance_id=21 + k, wave=1) for k, b in enumerate(bags)]
+    # a box of each bag's rest extents (in the bag's frame), at the bag's spawn pose
+    stand_ins = [replace(box, instance_id=bag.instance_id, wave=1, spawn_offset=bag.spawn_offset,
+                         spawn_quaternion=bag.spawn_quaternion,
+                         dimensions=dict(zip(("length_m", "width_m", "height_m"),
+                                             library.mesh(bag.template, bag.dimensions).extents.tolist())))
+                 for box, bag in zip(boxes, bags)]
     return config, library, replace(rigid, objects=parts + bags), replace(rigid, objects=parts + stand_ins)
 
 
-def logistics(folder: Path, scenes: int) -> list[dict]:
+def logistics(scenes: int) -> list[dict]:
     rows = []
     for seed in range(scenes):
-        config, library, with_bags, with_boxes = logistics_recipes(folder, seed)
+        config, library, with_bags, with_boxes = logistics_recipes(seed)
         bags, boxes = drop(with_bags, config, library), drop(with_boxes, config, library)
         rows.append({"seed": seed, "deformable": bags, "rigid_boxes": boxes,
                      "ratio": round(bags["seconds"] / boxes["seconds"], 2),
@@ -149,12 +136,10 @@ def main() -> None:
     args = parser.parse_args()
     REDROPS["redrops"] = args.redrops
     report: dict = {"bench": "deformables", "redrops": args.redrops}
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = pouch_folder(Path(tmp))
-        if not args.skip_curve:
-            report["curve"] = curve(folder, 1)
-        if not args.skip_logistics:
-            report["logistics"] = logistics(folder, args.scenes)
+    if not args.skip_curve:
+        report["curve"] = curve(1)
+    if not args.skip_logistics:
+        report["logistics"] = logistics(args.scenes)
     emit(report, args.out)
 
 

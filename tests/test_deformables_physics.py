@@ -133,3 +133,18 @@ def test_the_pile_is_the_same_across_processes_with_the_same_seed():
         outputs.append(done.stdout.strip().splitlines()[-1])
     assert outputs[0] == outputs[1]
     assert len(json.dumps(outputs[0])) > 1000  # the vertices themselves were compared
+
+
+def test_a_deformable_wave_that_does_not_settle_is_dropped_again_then_reported_unsettled():
+    from generator.backend import UnsettledScene
+    from generator.blender import backend
+
+    # 10 frames cannot settle a pouch falling 2 cm onto the floor (it lands after about 6 and drapes on)
+    config = validate({**CONFIG, "physics": {"max_frames": 10, "redrops": 1}}, "unsettled pouch test")
+    library = resolve(config)
+    recipe = pouch_recipe(config, library)
+    recipe = replace(recipe, objects=[replace(recipe.objects[1], wave=0)])
+    with pytest.raises(UnsettledScene) as raised:
+        backend.build_and_drop(recipe, config, library)
+    assert raised.value.waves == [{"wave": 0, "objects": 1, "frames": 20, "settled": False, "redrops": 1,
+                                   "substeps": config.physics.cloth_quality, "deformable": True}]

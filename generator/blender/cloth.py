@@ -60,6 +60,7 @@ def remove_collider(obj) -> None:
 def make_cloth(obj, params: ClothParams, mass_kg: float, cfg: PhysicsConfig, frames: int) -> None:
     """Give ``obj`` (a sheet at its spawn pose) Blender's Cloth modifier for ``frames`` frames, then a
     Collision modifier so the other sheets of its wave collide with it."""
+    remove_collider(obj)  # a re-drop's: the Collision modifier must come after the cloth
     modifier = obj.modifiers.new(CLOTH, "CLOTH")
     settings, collision = modifier.settings, modifier.collision_settings
     settings.quality = cfg.cloth_quality
