@@ -1,0 +1,150 @@
+"""Deformable items in the drop (real bpy, Blender's cloth solver): a shipped pouch drapes over a box
+without passing through it, a rigid part dropped after it lands on it, and the same recipe gives
+the same deformed vertices in another process. One pouch and two boxes: each drop takes seconds."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from generator.config import validate
+from generator.library import resolve
+from generator.recipe import sample_scene_recipe
+
+REPO = Path(__file__).resolve().parent.parent
+BOX_DIMS = {"length_m": 0.08, "width_m": 0.06, "height_m": 0.05}  # the pouch overhangs it
+PART_DIMS = {"length_m": 0.06, "width_m": 0.04, "height_m": 0.025}
+# A sheet keeps Blender's collision distance (its thickness_m, 1.5 mm for the pouch, plus the
+# collider's 1 mm) from what it lies on: a vertex is never meant to be inside the box. 1 mm of the
+# distance may be given up to the solver's last step before the collision pass pushes it back out.
+PENETRATION_TOLERANCE_M = 0.001
+CONFIG = {"dataset": {"scenes": 1, "views_per_scene": 1, "seed": 3},
+          "objects": {"classes": {"box": 1, "pouch": 1}, "count": [4, 4]}}
+
+
+def pouch_recipe(config, library):
+    """A scene of three: a box on the floor (wave 0), a pouch over it (wave 1, lying as the recipe
+    spawns it), a small box on top (wave 2); each spawned just above the one below, over the bin's
+    centre."""
+    recipe = next(r for r in (sample_scene_recipe(config, library, k) for k in range(20))
+                  if {"box", "pouch"} <= {i.template for i in r.objects})
+    cx, cy = recipe.bin.centre_xy()
+    rigid, sheet = (next(i for i in recipe.objects if i.template == name) for name in ("box", "pouch"))
+    flat = (1.0, 0.0, 0.0, 0.0)
+    objects = [replace(rigid, instance_id=1, dimensions=BOX_DIMS, wave=0, spawn_offset=(cx, cy, 0.03),
+                       spawn_quaternion=flat),
+               replace(sheet, instance_id=2, wave=1, spawn_offset=(cx + 0.005, cy, 0.02)),
+               replace(rigid, instance_id=3, dimensions=PART_DIMS, wave=2, spawn_offset=(cx, cy, 0.03),
+                       spawn_quaternion=flat)]
+    return replace(recipe, objects=objects, spawn_base="pile")
+
+
+def drop():
+    from generator.blender import backend
+
+    config = validate(CONFIG, "pouch test")
+    library = resolve(config)
+    recipe = pouch_recipe(config, library)
+    _, result, _ = backend.build_and_drop(recipe, config, library)
+    return recipe, library, result
+
+
+@pytest.fixture(scope="module")
+def dropped():
+    return drop()
+
+
+def posed(library, instance, pose) -> trimesh.Trimesh:
+    mesh = library.mesh(instance.template, instance.dimensions).copy()
+    mesh.apply_transform(pose)
+    return mesh
+
+
+def test_a_pouch_dropped_on_a_box_ends_on_top_of_it_not_through_it(dropped):
+    recipe, library, result = dropped
+    assert [w.get("deformable", False) for w in result.waves] == [False, True, False]
+    assert all(w["settled"] for w in result.waves) and result.removed == []
+    box = posed(library, recipe.objects[0], result.poses[1])
+    vertices = result.deformed[2]
+    rest = library.mesh("pouch", recipe.objects[1].dimensions)
+    thickness = float(rest.extents.min())
+    assert vertices.shape == rest.vertices.shape
+    np.testing.assert_array_equal(result.poses[2], np.identity(4))  # frozen in world coordinates
+    # trimesh's signed distance is positive inside the box: no vertex of the deformed film is
+    depth = trimesh.proximity.signed_distance(box, vertices)
+    assert depth.max() < PENETRATION_TOLERANCE_M, depth.max()
+    # it lies on the box: the film over the box's top face rests within a few millimetres of it
+    top = box.bounds[1, 2]
+    over = (np.abs(vertices[:, 0] - box.centroid[0]) < 0.03) & (np.abs(vertices[:, 1] - box.centroid[1]) < 0.02)
+    assert top < vertices[over, 2].min() < top + 0.006
+    # a draped sheet, not the rest mesh moved: its edges hang lower than its middle
+    assert np.ptp(vertices[:, 2]) > thickness + 0.01
+    # its edges kept near their rest lengths (Blender's springs hold the film together; a few are
+    # drawn out where the film bends over the box's edges): torn or exploded film would not
+    edges = rest.edges_unique
+    stretch = (np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+               / rest.edges_unique_length)
+    low, high = np.percentile(stretch, [1, 99])
+    assert 0.9 < low and high < 1.1 and 0.7 < stretch.min() and stretch.max() < 1.5, (stretch.min(), low, high,
+                                                                                       stretch.max())
+
+
+def test_a_rigid_part_dropped_after_the_pouch_lands_on_it(dropped):
+    recipe, library, result = dropped
+    part = posed(library, recipe.objects[2], result.poses[3])
+    vertices = result.deformed[2]
+    box = posed(library, recipe.objects[0], result.poses[1])
+    # it rests on the film, not on the box through it: the padded pouch lies between them (its two
+    # films' collision distances alone are 5 mm)
+    assert part.bounds[0, 2] > box.bounds[1, 2] + 0.005
+    # each point of its underside is above the film's top under it (the film's vertices within
+    # 6 mm across, one or two of its ~9 mm triangles), within 2 mm: Bullet's contact margin
+    # (0.5 mm) and the triangles' sag between vertices
+    points = part.sample(2000, seed=0)
+    underside = points[points[:, 2] < part.bounds[0, 2] + 0.002]
+    checked = 0
+    for point in underside:
+        near = np.linalg.norm(vertices[:, :2] - point[:2], axis=1) < 0.006
+        if near.any():
+            checked += 1
+            assert point[2] > vertices[near, 2].max() - 0.002, (point, vertices[near, 2].max())
+    assert checked > 50
+    # and it lies on it, within 4 mm
+    near = np.linalg.norm(vertices[:, :2] - part.centroid[:2], axis=1) < 0.02
+    assert part.bounds[0, 2] < vertices[near, 2].max() + 0.004
+
+
+def test_the_pile_is_the_same_across_processes_with_the_same_seed():
+    script = ("import sys, numpy as np; from pathlib import Path; sys.path.insert(0, sys.argv[1]);"
+              "from tests.test_deformables_physics import drop;"
+              "_, _, r = drop();"
+              "sys.stdout.write(r.deformed[2].tobytes().hex() + ' ' + r.poses[3].tobytes().hex())")
+    outputs = []
+    for _ in range(2):
+        done = subprocess.run([sys.executable, "-c", script, str(REPO)], capture_output=True,
+                              text=True, check=True, cwd=REPO)
+        outputs.append(done.stdout.strip().splitlines()[-1])
+    assert outputs[0] == outputs[1]
+    assert len(json.dumps(outputs[0])) > 1000  # the vertices themselves were compared
+
+
+def test_a_deformable_wave_that_does_not_settle_is_dropped_again_then_reported_unsettled():
+    from generator.backend import UnsettledScene
+    from generator.blender import backend
+
+    # 10 frames cannot settle a pouch falling 2 cm onto the floor (it lands after about 6 and drapes on)
+    config = validate({**CONFIG, "physics": {"max_frames": 10, "redrops": 1}}, "unsettled pouch test")
+    library = resolve(config)
+    recipe = pouch_recipe(config, library)
+    recipe = replace(recipe, objects=[replace(recipe.objects[1], wave=0)])
+    with pytest.raises(UnsettledScene) as raised:
+        backend.build_and_drop(recipe, config, library)
+    assert raised.value.waves == [{"wave": 0, "objects": 1, "frames": 20, "settled": False, "redrops": 1,
+                                   "substeps": config.physics.cloth_quality, "deformable": True}]
