@@ -116,8 +116,8 @@ def pile_point(config: dict, scenes: int) -> dict:
             "frames_total": settle["frames_total"],
             "max_penetration_mm": round(1000 * max(deepest_penetration(posed_meshes(placements(s), result["library"]))[0]
                                                   for s in result["scenes"]), 2),
-            "above_rim": [int(sum(np.array(o["T_world_from_object"])[2, 3] > s["recipe"]["bin"]["height_m"]
-                                  for o in s["objects"])) for s in result["scenes"]],
+            "above_rim": [int(sum(pose[2, 3] > s["recipe"]["bin"]["height_m"] for _, _, pose in placements(s)))
+                          for s in result["scenes"]],
             **label_stats(result["coco"]["annotations"])}
 
 

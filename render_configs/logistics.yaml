@@ -23,7 +23,7 @@ objects:
   fill: 0.25
   classes: {carton: 4, box: 3, can: 2, bottle: 1, polybag: 2, mailer: 1, pouch: 2}
 render:
-  samples: 10
+  samples: 6
   denoise_prefilter: fast
   denoiser: openimagedenoise
   denoise_guides: albedo_normal
