@@ -287,9 +287,13 @@ def _only(spawn: dict, members: list) -> dict:
 
 def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, config: Config, library: Library,
                 wave: int, members: list, lower: list, frozen_sheets: set, gone) -> dict:
-    """Drape a wave of deformable ``members`` over the pile ``lower`` with Blender's cloth solver and
-    freeze each where it came to rest (``cloth.freeze``). Bullet's bodies do not feel cloth, so the
-    rigid world is closed meanwhile: the pile holds still, a collider of the sheets (one-way)."""
+    """Drape a wave of deformable ``members`` over the pile ``lower`` with Blender's cloth solver, one
+    sheet after another in the recipe's order, each frozen where it came to rest (``cloth.freeze``)
+    before the next drapes over it. Two moving sheets are never simulated together: a cloth that
+    collides with another moving cloth through its Collision modifier jittered and slowed each frame
+    from 40 ms to 2 s (5.0.1, a mailer and a pouch), while a sheet on a frozen one is as stable as on
+    a box. Bullet's bodies do not feel cloth, so the rigid world is closed meanwhile: the pile holds
+    still, a collider of the sheets (one-way)."""
     cfg = config.physics
     world.close()
     sheets = [objects[i.instance_id] for i in members]
@@ -303,31 +307,33 @@ def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, co
     friction = float(np.mean([library.template(i.template).cloth.friction for i in members]))
     for obj in colliders:
         cloth.add_collider(obj, friction)
-    base = spawn_base_z(recipe, lower)
-    spawn = {i.instance_id: (i.spawn_offset, i.spawn_quaternion) for i in members}
-    frames = 0
-    for attempt in range(cfg.redrops + 1):
-        if attempt:
-            spawn = _only(redrop_spawn(config, library, recipe, wave, attempt), members)
-        for obj in sheets:
+    frames, redrops, settled = 0, 0, True
+    draped: list = []
+    for obj, member in zip(sheets, members):
+        base = spawn_base_z(recipe, lower + draped)
+        spawn = {member.instance_id: (member.spawn_offset, member.spawn_quaternion)}
+        for attempt in range(cfg.redrops + 1):
+            if attempt:
+                spawn = _only(redrop_spawn(config, library, recipe, wave, attempt), [member])
             cloth.remove_cloth(obj)  # a new modifier: the last try's cache is not read back
-        place_wave(objects, spawn, base)
-        for obj, member in zip(sheets, members):
-            template = library.template(member.template)
-            cloth.make_cloth(obj, template.cloth, world.bodies[obj.name].mass_kg, cfg, cfg.max_frames)
-        with compat.silenced_output():
-            run, settled = cloth.simulate(world.scene, sheets, cfg, gone)
-        frames += run
-        if settled:
+            place_wave(objects, spawn, base)
+            cloth.make_cloth(obj, library.template(member.template).cloth, world.bodies[obj.name].mass_kg, cfg,
+                             cfg.max_frames)
+            with compat.silenced_output():
+                run, settled = cloth.simulate(world.scene, obj, cfg, gone)
+            frames += run
+            if settled:
+                break
+        redrops = max(redrops, attempt)
+        cloth.freeze(obj, cloth.world_vertices(obj))  # its Collision modifier stays: the next sheets land on it
+        draped.append(obj)
+        if not settled:
             break
-    shapes = [cloth.world_vertices(o) for o in sheets]  # all read before any sheet loses its cloth
-    for obj, vertices in zip(sheets, shapes):
-        cloth.freeze(obj, vertices)
     for obj in colliders:  # frozen sheets keep theirs; the rest go back to plain rigid bodies
         if obj not in frozen_sheets:
             cloth.remove_collider(obj)
     world.scene.frame_set(1)
-    return {"wave": wave, "objects": len(members), "frames": frames, "settled": settled, "redrops": attempt,
+    return {"wave": wave, "objects": len(members), "frames": frames, "settled": settled, "redrops": redrops,
             "substeps": cfg.cloth_quality, "deformable": True}
 
 

@@ -111,34 +111,32 @@ def freeze(obj, vertices: np.ndarray) -> None:
     obj.data.update()
 
 
-def calm(window: np.ndarray, cfg: PhysicsConfig) -> np.ndarray:
-    """Which vertices of ``window`` ((frames, V, 3) positions, the oldest first) stayed calm: none
-    strayed from where it was at the window's start further than moving at the calm speed for the
-    whole window would take it."""
+def calm(window: np.ndarray, cfg: PhysicsConfig) -> bool:
+    """Whether a sheet stayed calm over ``window`` ((frames, V, 3) positions of its vertices, the
+    oldest first): its vertices strayed from where they were at the window's start on average no
+    further than moving at ``cloth_settle_speed`` for the whole window would take them. The mean,
+    not the worst vertex: film at a contact keeps fluttering (measured on 5.0.1, a flattened pouch
+    on the bin floor: its centroid moved 0.2 mm over 8 frames, its vertices 3 mm on average and up
+    to 14 mm, for hundreds of frames, each slower than the last as the contacts grew)."""
     seconds = (len(window) - 1) / cfg.fps
-    return np.linalg.norm(window - window[0], axis=2).max(axis=0) < cfg.settle_linear_speed * seconds
+    stray = np.linalg.norm(window - window[0], axis=2).max(axis=0)
+    return bool(stray.mean() < cfg.cloth_settle_speed * seconds)
 
 
-def simulate(scene, sheets: list, cfg: PhysicsConfig, gone: Callable[[np.ndarray], np.ndarray]) -> tuple[int, bool]:
-    """Step the frames from 1 (the sheets' spawn shapes) until every vertex of the sheets still in the
-    bin has stayed calm (``calm``) over the last ``settle_frames`` frames, within ``max_frames``; the
-    sheets are left at their last frame. ``gone`` ((n, 3) vertex centroids -> mask) marks sheets that
-    have left the bin, which are not waited for. Returns (frames run, settled)."""
+def simulate(scene, sheet, cfg: PhysicsConfig, gone: Callable[[np.ndarray], np.ndarray]) -> tuple[int, bool]:
+    """Step the frames from 1 (the sheet's spawn shape) until it has stayed calm (``calm``) over the
+    last ``settle_frames`` frames or left the bin (``gone``: (n, 3) positions -> mask, here of its
+    vertex centroid), within ``max_frames``; the sheet is left at its last frame. Returns (frames
+    run, settled)."""
     scene.render.fps, scene.render.fps_base = cfg.fps, 1.0
     scene.frame_start, scene.frame_end = 1, cfg.max_frames + 1
     scene.frame_set(1)
-    counts = [len(s.data.vertices) for s in sheets]
-    window = deque([np.concatenate([world_vertices(s) for s in sheets])], maxlen=cfg.settle_frames + 1)
+    window = deque([world_vertices(sheet)], maxlen=cfg.settle_frames + 1)
     frame = 1
     while frame <= cfg.max_frames:
         frame += 1
         scene.frame_set(frame)
-        window.append(np.concatenate([world_vertices(s) for s in sheets]))
-        if len(window) < window.maxlen:
-            continue
-        starts = np.cumsum([0] + counts)
-        centroids = np.array([window[-1][a:b].mean(axis=0) for a, b in zip(starts, starts[1:])])
-        watched = np.repeat(~gone(centroids), counts)
-        if (calm(np.array(window), cfg) | ~watched).all():
+        window.append(world_vertices(sheet))
+        if len(window) == window.maxlen and (calm(np.array(window), cfg) or gone(window[-1].mean(axis=0)[None])[0]):
             return frame - 1, True
     return frame - 1, False
