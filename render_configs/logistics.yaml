@@ -28,3 +28,5 @@ render:
   denoiser: openimagedenoise
   denoise_guides: albedo_normal
   light_tree: false
+grasps:
+  enabled: true  # suction on film is the hard case of a logistics pick

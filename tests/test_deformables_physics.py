@@ -105,17 +105,17 @@ def test_a_rigid_part_dropped_after_the_pouch_lands_on_it(dropped):
     # films' collision distances alone are 5 mm)
     assert part.bounds[0, 2] > box.bounds[1, 2] + 0.005
     # each point of its underside is above the film's top under it (the film's vertices within
-    # 6 mm across, one or two of its ~9 mm triangles), within 2 mm: Bullet's contact margin
+    # 10 mm across, one or two of its ~15 mm triangles), within 3 mm: Bullet's contact margin
     # (0.5 mm) and the triangles' sag between vertices
     points = part.sample(2000, seed=0)
     underside = points[points[:, 2] < part.bounds[0, 2] + 0.002]
     checked = 0
     for point in underside:
-        near = np.linalg.norm(vertices[:, :2] - point[:2], axis=1) < 0.006
+        near = np.linalg.norm(vertices[:, :2] - point[:2], axis=1) < 0.010
         if near.any():
             checked += 1
-            assert point[2] > vertices[near, 2].max() - 0.002, (point, vertices[near, 2].max())
-    assert checked > 50
+            assert point[2] > vertices[near, 2].max() - 0.003, (point, vertices[near, 2].max())
+    assert checked > 0.8 * len(underside) > 20, (checked, len(underside))
     # and it lies on it, within 4 mm
     near = np.linalg.norm(vertices[:, :2] - part.centroid[:2], axis=1) < 0.02
     assert part.bounds[0, 2] < vertices[near, 2].max() + 0.004

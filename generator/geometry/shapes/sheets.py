@@ -2,10 +2,11 @@
 that Blender's cloth solver runs on, one vertex per grid node in a fixed order.
 
 The cloth solver's springs run along the mesh edges and its cost grows with the vertex count, so
-the grid spacing is chosen per instance: about ``TARGET_VERTICES`` vertices (a few hundred to
-1500 over the templates' ranges), spacing kept within ``MIN_SPACING_M``-``MAX_SPACING_M`` (cell
-diagonals up to 13 mm). Cell counts are multiples of 4, so the quarter, half and
-three-quarter points of every side (where keypoints sit) are grid nodes.
+the grid spacing is chosen per instance: about ``TARGET_VERTICES`` vertices (430-630 over the
+templates' ranges), spacing kept within ``MIN_SPACING_M``-``MAX_SPACING_M`` (cell diagonals up
+to 21 mm). At 1300 vertices (9 mm) a logistics scene's six sheets took 22-37 s of cloth against
+6-8 s at 500 (5.0.1, bench/bench_deformables.py), and the finer film buckled into more crumples.
+Cell counts are multiples of 4, so the quarter, half and three-quarter points of every side (where keypoints sit) are grid nodes.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import math
 import numpy as np
 import trimesh
 
-TARGET_VERTICES = 1300
+TARGET_VERTICES = 500
 MIN_SPACING_M = 0.006
-MAX_SPACING_M = 0.009
+MAX_SPACING_M = 0.015
 KEY_DECIMALS = 12  # nodes are rounded to this many decimals: a seam node of the front and the back is one vertex
 
 
