@@ -1,7 +1,8 @@
 """Benchmark: the cost of deformable waves (Blender's cloth solver); prints one JSON line.
 
 ``curve``: one wave of 1, 2, 4 and 6 shipped pouches dropped into the empty euro container: cloth seconds
-(wall and CPU of this process), frames, seconds per frame and per item and frame.
+(wall and CPU of this process), frames (summed over the sheets, which drape one after another) and
+seconds per sheet-frame.
 
 ``logistics``: 20 rigid parts (boxes, cans, bottles; waves 0 and 2) and 6 deformables (polybags,
 pouches, mailers; wave 1) against the same scene with each deformable replaced by a rigid box of its
@@ -92,8 +93,7 @@ def curve(seed: int) -> list[dict]:
         points.append({"pouches": n, "frames": frames, "settled": figures["waves"][0]["settled"],
                        "redrops": figures["waves"][0]["redrops"], "cloth_seconds": figures["cloth_seconds"],
                        "cloth_cpu_seconds": figures["cloth_cpu_seconds"],
-                       "seconds_per_frame": round(figures["cloth_seconds"] / frames, 4),
-                       "seconds_per_item_frame": round(figures["cloth_seconds"] / frames / n, 4)})
+                       "seconds_per_sheet_frame": round(figures["cloth_seconds"] / frames, 4)})
     return points
 
 
