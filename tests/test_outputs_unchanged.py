@@ -7,7 +7,8 @@ The digests were first written by the code before issue 25's restructure (commit
 left them unchanged; they were rewritten since, on purpose, by issues 26-28 (the exports' lens,
 visibility and MetaGraspNet fields, exact jaw contacts, collisions against the drawn meshes) and by
 issue 30 (each image record says what rendered it: `render_device`, null on this backend; the
-config default of render.samples, 6, in config.yaml and run.json). A
+config default of render.samples, 6, in config.yaml and run.json) and by issue 29 (the physics
+section's cloth settings, in config.yaml and run.json). A
 change that alters outputs on purpose regenerates them (run `_digests` below from a shell) and says
 so in its commit."""
 
