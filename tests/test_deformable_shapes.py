@@ -58,7 +58,7 @@ def test_sheets_are_closed_where_claimed_sized_as_asked_and_finely_and_evenly_tr
     lengths = edge_lengths_mm(mesh)
     assert 5.5 <= np.median(lengths) <= 17.5 and np.percentile(lengths, 95) <= 23.5 and lengths.max() <= 26.0
     assert np.percentile(lengths, 2) >= 2.0
-    assert 200 <= len(mesh.vertices) <= 1600
+    assert 400 <= len(mesh.vertices) <= 700  # about TARGET_VERTICES: the cloth's cost grows with it
 
 
 @pytest.mark.parametrize("shape, dims, extents, closed", CASES, ids=IDS)

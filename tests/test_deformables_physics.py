@@ -105,7 +105,7 @@ def test_a_rigid_part_dropped_after_the_pouch_lands_on_it(dropped):
     # films' collision distances alone are 5 mm)
     assert part.bounds[0, 2] > box.bounds[1, 2] + 0.005
     # each point of its underside is above the film's top under it (the film's vertices within
-    # 10 mm across, one or two of its ~15 mm triangles), within 3 mm: Bullet's contact margin
+    # 10 mm of it, one or two of its ~15 mm triangles), within 3 mm: Bullet's contact margin
     # (0.5 mm) and the triangles' sag between vertices
     points = part.sample(2000, seed=0)
     underside = points[points[:, 2] < part.bounds[0, 2] + 0.002]
@@ -148,3 +148,55 @@ def test_a_deformable_wave_that_does_not_settle_is_dropped_again_then_reported_u
         backend.build_and_drop(recipe, config, library)
     assert raised.value.waves == [{"wave": 0, "objects": 1, "frames": 20, "settled": False, "redrops": 1,
                                    "substeps": config.physics.cloth_quality, "deformable": True}]
+
+
+def test_the_second_pouch_of_a_wave_drapes_over_the_first_not_through_it():
+    from generator.blender import backend
+
+    config = validate(CONFIG, "two pouches test")
+    library = resolve(config)
+    recipe = pouch_recipe(config, library)
+    box, first, _ = recipe.objects
+    cx, cy = recipe.bin.centre_xy()
+    # listed highest first: the lower one drapes first whatever the order
+    second = replace(first, instance_id=3, spawn_offset=(cx - 0.005, cy + 0.01, 0.06))
+    recipe = replace(recipe, objects=[box, second, first])
+    _, result, _ = backend.build_and_drop(recipe, config, library)
+    assert [(w.get("deformable", False), w["settled"]) for w in result.waves] == [(False, True), (True, True)]
+    assert result.removed == [] and sorted(result.deformed) == [2, 3]
+    lower = trimesh.Trimesh(result.deformed[2], library.mesh("pouch", first.dimensions).faces, process=False)
+    upper = result.deformed[3]
+    solid = posed(library, box, result.poses[1])
+    for vertices in (result.deformed[2], upper):  # neither inside the box
+        assert trimesh.proximity.signed_distance(solid, vertices).max() < PENETRATION_TOLERANCE_M
+
+    def over_middle(v):
+        return v[(np.abs(v[:, 0] - solid.centroid[0]) < 0.02) & (np.abs(v[:, 1] - solid.centroid[1]) < 0.015)]
+    # the first lies on the box and the second on it: over the box's middle the upper pouch is higher
+    assert np.median(over_middle(upper)[:, 2]) > np.median(over_middle(result.deformed[2])[:, 2]) + 0.003
+    # and almost nowhere under it (a flattened pouch's inside is not defined where its films crossed,
+    # so this looks up from each vertex rather than asking what is inside): measured 14 of 476, where
+    # it hangs beside the box under the first one's overhang or pokes between its 15 mm triangles
+    under = lower.ray.intersects_any(upper + [0.0, 0.0, 1e-4], np.tile([0.0, 0.0, 1.0], (len(upper), 1)))
+    assert under.mean() < 0.05, under.sum()
+
+
+def test_a_sheet_is_calm_on_its_vertices_mean_stray_not_its_worst():
+    from generator.blender import cloth
+
+    physics = validate({}, "calm test").physics
+    frames = physics.settle_frames + 1
+    seconds = (frames - 1) / physics.fps
+    limit = physics.cloth_settle_speed * seconds  # 4.7 mm at the defaults
+    rng = np.random.default_rng(0)
+    rest = rng.uniform(-0.1, 0.1, (400, 3))
+    # fluttering in place by up to 1 mm, and 5 of 400 vertices by 20 mm: calm
+    flutter = rest + rng.uniform(-0.001, 0.001, (frames, 400, 3))
+    flutter[:, :5] += rng.uniform(-0.02, 0.02, (frames, 5, 3))
+    assert cloth.calm(flutter, physics)
+    # the whole sheet sliding at 1.5x the calm speed: not calm
+    t = np.arange(frames)[:, None, None] / physics.fps
+    slide = rest + t * np.array([1.5 * physics.cloth_settle_speed, 0.0, 0.0])
+    assert not cloth.calm(slide, physics)
+    assert cloth.calm(rest + t * np.array([0.5 * physics.cloth_settle_speed, 0.0, 0.0]), physics)
+    assert limit > 0.004

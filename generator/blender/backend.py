@@ -18,6 +18,8 @@ from generator.config import Config
 from generator.geometry.lens import lens_for
 from generator.library import Library
 from generator.recipe import SceneRecipe, redrop_spawn
+from generator.recipe.difficulty import spawn_gap
+from generator.recipe.waves import spawn_box
 from generator.render_device import RenderDevice
 from generator.backend import PhysicsResult, RemovedObject, RenderedView, SceneError, UnsettledScene
 from generator.sensors import DEPTH_SENSORS
@@ -288,7 +290,7 @@ def _only(spawn: dict, members: list) -> dict:
 def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, config: Config, library: Library,
                 wave: int, members: list, lower: list, frozen_sheets: set, gone) -> dict:
     """Drape a wave of deformable ``members`` over the pile ``lower`` with Blender's cloth solver, one
-    sheet after another in the recipe's order, each frozen where it came to rest (``cloth.freeze``)
+    sheet after another (the lowest spawn first), each frozen where it came to rest (``cloth.freeze``)
     before the next drapes over it. Two moving sheets are never simulated together: a cloth that
     collides with another moving cloth through its Collision modifier jittered and slowed each frame
     from 40 ms to 2 s (5.0.1, a mailer and a pouch), while a sheet on a frozen one is as stable as on
@@ -308,15 +310,21 @@ def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, co
     for obj in colliders:
         cloth.add_collider(obj, friction)
     frames, redrops, settled = 0, 0, True
+    wave_base, gap = spawn_base_z(recipe, lower), spawn_gap(config, recipe.target_difficulty)
     draped: list = []
-    for obj, member in zip(sheets, members):
-        base = spawn_base_z(recipe, lower + draped)
-        spawn = {member.instance_id: (member.spawn_offset, member.spawn_quaternion)}
+    # lowest spawn first: the recipe stacked each sheet's spawn box over those below it, which drape first
+    for member in sorted(members, key=lambda i: i.spawn_offset[2]):
+        obj = objects[member.instance_id]
+        spawn = (member.spawn_offset, member.spawn_quaternion)
         for attempt in range(cfg.redrops + 1):
             if attempt:
-                spawn = _only(redrop_spawn(config, library, recipe, wave, attempt), [member])
+                spawn = redrop_spawn(config, library, recipe, wave, attempt)[member.instance_id]
+            (x, y, dz), quaternion = spawn
+            # its height in the recipe's stack, or just clear of the sheets draped so far once they reach higher
+            lowest = float(spawn_box(library, member.template, member.dimensions, quaternion)[0][2])
+            z = max(wave_base + dz, spawn_base_z(recipe, lower + draped) + gap - lowest)
             cloth.remove_cloth(obj)  # a new modifier: the last try's cache is not read back
-            place_wave(objects, spawn, base)
+            scene_build.place(obj, (x, y, z), quaternion)
             cloth.make_cloth(obj, library.template(member.template).cloth, world.bodies[obj.name].mass_kg, cfg,
                              cfg.max_frames)
             with compat.silenced_output():
@@ -325,8 +333,13 @@ def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, co
             if settled:
                 break
         redrops = max(redrops, attempt)
-        cloth.freeze(obj, cloth.world_vertices(obj))  # its Collision modifier stays: the next sheets land on it
-        draped.append(obj)
+        shape = cloth.world_vertices(obj)
+        cloth.freeze(obj, shape)
+        if gone(shape.mean(axis=0)[None])[0]:  # left the bin: nothing lands on it (_drop_waves removes it)
+            cloth.remove_collider(obj)
+        else:
+            cloth.add_collider(obj, friction)  # the next sheets land on it, with the wave's friction
+            draped.append(obj)
         if not settled:
             break
     for obj in colliders:  # frozen sheets keep theirs; the rest go back to plain rigid bodies

@@ -58,9 +58,8 @@ def remove_collider(obj) -> None:
 
 
 def make_cloth(obj, params: ClothParams, mass_kg: float, cfg: PhysicsConfig, frames: int) -> None:
-    """Give ``obj`` (a sheet at its spawn pose) Blender's Cloth modifier for ``frames`` frames, then a
-    Collision modifier so the other sheets of its wave collide with it."""
-    remove_collider(obj)  # a re-drop's: the Collision modifier must come after the cloth
+    """Give ``obj`` (a sheet at its spawn pose) Blender's Cloth modifier for ``frames`` frames. No
+    Collision modifier while it moves: it is the only moving sheet (its collider comes once frozen)."""
     modifier = obj.modifiers.new(CLOTH, "CLOTH")
     settings, collision = modifier.settings, modifier.collision_settings
     settings.quality = cfg.cloth_quality
@@ -84,7 +83,6 @@ def make_cloth(obj, params: ClothParams, mass_kg: float, cfg: PhysicsConfig, fra
     collision.self_friction = params.friction
     modifier.point_cache.frame_start = 1
     modifier.point_cache.frame_end = frames + 1
-    add_collider(obj, params.friction)  # after the cloth in the stack: others collide with the deformed sheet
 
 
 def _closed(obj) -> bool:
@@ -102,9 +100,8 @@ def remove_cloth(obj) -> None:
 
 
 def freeze(obj, vertices: np.ndarray) -> None:
-    """Make ``vertices`` (the sheet's settled (V, 3) world shape, read before any sheet of the wave
-    lost its cloth) its mesh, at an identity transform, without its cloth. Its Collision modifier
-    stays for later cloth waves."""
+    """Make ``vertices`` (the sheet's settled (V, 3) world shape) its mesh, at an identity transform,
+    without its cloth."""
     remove_cloth(obj)
     obj.matrix_world = np.identity(4).tolist()
     obj.data.vertices.foreach_set("co", vertices.ravel())
@@ -137,6 +134,7 @@ def simulate(scene, sheet, cfg: PhysicsConfig, gone: Callable[[np.ndarray], np.n
         frame += 1
         scene.frame_set(frame)
         window.append(world_vertices(sheet))
-        if len(window) == window.maxlen and (calm(np.array(window), cfg) or gone(window[-1].mean(axis=0)[None])[0]):
+        # not over a window from the spawn frame: a sheet starting at rest strays little in its first frames
+        if frame > window.maxlen and (calm(np.array(window), cfg) or gone(window[-1].mean(axis=0)[None])[0]):
             return frame - 1, True
     return frame - 1, False
