@@ -276,7 +276,9 @@ def mesh_classes(paths: list[str], shipped: Mapping[str, ObjectTemplate]) -> dic
             if name in found:
                 raise ConfigError(f"{where}: two YCB folders are both called {name!r}")
             render = {"file": str(mesh_file.resolve()), **mesh_fields}
-            found[name] = parse_template({**shipped[name].model_dump(), **raw, "name": name, "render_mesh": render},
+            # the fields the shipped template set (a rigid one sets no 'cloth', which only deformables take)
+            found[name] = parse_template({**shipped[name].model_dump(exclude_unset=True), **raw, "name": name,
+                                          "render_mesh": render},
                                          where, mesh_file.parent)
             continue
         raw.setdefault("name", name)
