@@ -5,7 +5,7 @@ The cloth solver's springs run along the mesh edges and its cost grows with the 
 the grid spacing is chosen per instance: about ``TARGET_VERTICES`` vertices (430-630 over the
 templates' ranges), spacing kept within ``MIN_SPACING_M``-``MAX_SPACING_M`` (cell diagonals up
 to 21 mm). At 1300 vertices (9 mm) a logistics scene's six sheets took 22-37 s of cloth against
-4.5-7.7 s at 500 (5.0.1, bench/bench_deformables.py, two runs), and the finer film buckled into more crumples.
+3.3-8.2 s at 500 (5.0.1, bench/bench_deformables.py), and the finer film buckled into more crumples.
 Cell counts are multiples of 4, so the quarter, half and three-quarter points of every side (where keypoints sit) are grid nodes.
 """
 
