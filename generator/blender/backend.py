@@ -29,15 +29,6 @@ ROLE_PROPERTY = "binsynth_role"  # set by the add-on's panel on objects of an au
 RGB_NOISE_STREAM = 12  # the colour sensor's noise draws from rng([seed, scene, 12, view]): nothing else moves
 
 
-def _world_vertices(obj) -> np.ndarray:
-    mesh = obj.data
-    local = np.empty(len(mesh.vertices) * 3)
-    mesh.vertices.foreach_get("co", local)
-    local = local.reshape(-1, 3)
-    m = np.array(obj.matrix_world)
-    return local @ m[:3, :3].T + m[:3, 3]
-
-
 def outside_bin_reason(position: np.ndarray, recipe: SceneRecipe) -> str | None:
     b = recipe.bin
     template = b.authored_scene
@@ -185,7 +176,7 @@ def spawn_base_z(recipe: SceneRecipe, lower: list) -> float:
     """Height a wave's spawn offsets are above: the rim or the floor (``recipe.spawn_base``), or the
     top of the ``lower`` objects (the pile) once that is higher."""
     base = recipe.bin.rim_z() if recipe.spawn_base == "rim" else recipe.bin.floor_z()
-    return max([base] + [float(_world_vertices(o)[:, 2].max()) for o in lower])
+    return max([base] + [float(cloth.world_vertices(o, evaluated=False)[:, 2].max()) for o in lower])
 
 
 def place_wave(objects: dict, spawn: dict, base: float) -> None:
@@ -198,7 +189,9 @@ def place_wave(objects: dict, spawn: dict, base: float) -> None:
 def _position(obj, sheets: set) -> np.ndarray:
     """Where an object is judged in or out of the bin: its centre of mass, or a frozen sheet's
     vertex centroid (its transform is the identity)."""
-    return _world_vertices(obj).mean(axis=0) if obj in sheets else scene_build.object_matrix_world(obj)[:3, 3]
+    if obj in sheets:
+        return cloth.world_vertices(obj, evaluated=False).mean(axis=0)
+    return scene_build.object_matrix_world(obj)[:3, 3]
 
 
 def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, recipe: SceneRecipe, config: Config,
@@ -243,7 +236,7 @@ def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, rec
                         deformed.pop(instance_ids[obj.name], None)
                         _remove(obj)
                     elif obj in sheets and instance_ids[obj.name] not in deformed:
-                        deformed[instance_ids[obj.name]] = _world_vertices(obj)
+                        deformed[instance_ids[obj.name]] = cloth.world_vertices(obj, evaluated=False)
                         # later rigid waves land on its settled shape
                         world.passive[obj] = "MESH"
 
@@ -311,7 +304,7 @@ def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, co
         cloth.add_collider(obj, friction)
     frames, redrops, settled = 0, 0, True
     wave_base, gap = spawn_base_z(recipe, lower), spawn_gap(config, recipe.target_difficulty)
-    draped: list = []
+    top = wave_base  # spawn_base_z of the pile and the sheets draped so far
     # lowest spawn first: the recipe stacked each sheet's spawn box over those below it, which drape first
     for member in sorted(members, key=lambda i: i.spawn_offset[2]):
         obj = objects[member.instance_id]
@@ -322,7 +315,7 @@ def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, co
             (x, y, dz), quaternion = spawn
             # its height in the recipe's stack, or just clear of the sheets draped so far once they reach higher
             lowest = float(spawn_box(library, member.template, member.dimensions, quaternion)[0][2])
-            z = max(wave_base + dz, spawn_base_z(recipe, lower + draped) + gap - lowest)
+            z = max(wave_base + dz, top + gap - lowest)
             cloth.remove_cloth(obj)  # a new modifier: the last try's cache is not read back
             scene_build.place(obj, (x, y, z), quaternion)
             cloth.make_cloth(obj, library.template(member.template).cloth, world.bodies[obj.name].mass_kg, cfg,
@@ -339,7 +332,7 @@ def _drape_wave(world: physics.DropWorld, objects: dict, recipe: SceneRecipe, co
             cloth.remove_collider(obj)
         else:
             cloth.add_collider(obj, friction)  # the next sheets land on it, with the wave's friction
-            draped.append(obj)
+            top = max(top, float(cloth.world_vertices(obj, evaluated=False)[:, 2].max()))
         if not settled:
             break
     for obj in colliders:  # frozen sheets keep theirs; the rest go back to plain rigid bodies

@@ -11,6 +11,7 @@ import numpy as np
 import trimesh
 
 from generator.geometry.raster import TWO_SIDED
+from generator.geometry.shapes import area_centroid
 from generator.geometry.superquadric_fit import FitSettings, fit_superquadric
 from generator.geometry.superquadrics import canonical
 
@@ -28,10 +29,9 @@ def deformed_mesh(rest: trimesh.Trimesh, vertices: np.ndarray) -> trimesh.Trimes
 
 
 def centre_of_mass(mesh: trimesh.Trimesh) -> np.ndarray:
-    """A sheet's mass lies in its film: the area-weighted centroid of its triangles (what a volume
-    centre of mass would be for an open cloth is undefined)."""
-    areas = mesh.area_faces
-    return (mesh.triangles_center * areas[:, None]).sum(axis=0) / max(float(areas.sum()), 1e-18)
+    """A sheet's mass lies in its film: its area centroid (what a volume centre of mass would be for
+    an open cloth is undefined)."""
+    return area_centroid(mesh)
 
 
 def superquadrics(mesh: trimesh.Trimesh, settings: FitSettings) -> list:

@@ -28,8 +28,8 @@ from generator.geometry.shapes.cylinders import cylinder
 from generator.geometry.shapes.ellipsoids import ellipsoid
 from generator.geometry.shapes.tori import torus
 
-__all__ = ["SHAPES", "ShapeDef", "ShapeGeometry", "area_centroid", "object_geometry", "box", "bowl", "capped_ring_mesh", "cylinder",
-           "ellipsoid", "torus"]
+__all__ = ["SHAPES", "ShapeDef", "ShapeGeometry", "area_centroid", "object_geometry", "box", "bowl", "capped_ring_mesh",
+           "cylinder", "ellipsoid", "torus"]
 
 
 @dataclass(frozen=True)
@@ -81,8 +81,9 @@ SHAPES: Mapping[str, ShapeDef] = MappingProxyType({
 
 
 def area_centroid(mesh: trimesh.Trimesh) -> np.ndarray:
-    """The centroid of a mesh's surface (its triangles' centroids weighted by area)."""
-    return (mesh.triangles_center * mesh.area_faces[:, None]).sum(axis=0) / mesh.area
+    """The centroid of a mesh's surface (its triangles' centroids weighted by area; the origin for a
+    mesh of no area, such as a damaged sheet read back with every vertex in one point)."""
+    return (mesh.triangles_center * mesh.area_faces[:, None]).sum(axis=0) / max(float(mesh.area), 1e-18)
 
 
 @dataclass(frozen=True)
