@@ -286,13 +286,16 @@ class PhysicsConfig(Section):
                                                  "settle speeds for 2 s (they stop jittering and cost nothing)")
     freeze_settled_waves: bool = Field(True, description="while a wave drops, only it and the wave below move; "
                                                          "older settled waves are passive colliders")
-    cloth_quality: int = Field(5, ge=1, le=50, description="deformable waves: Blender's cloth solver steps per frame")
+    cloth_fps: int = Field(25, ge=10, le=1000, description="deformable waves: cloth frames per simulated second "
+                                                          "(25 is Blender's own cloth clock); settle_frames and "
+                                                          "max_frames count these frames for a sheet")
+    cloth_quality: int = Field(3, ge=1, le=50, description="deformable waves: Blender's cloth solver steps per frame")
     cloth_settle_speed: float = Field(0.04, gt=0, description="deformable waves: a sheet is calm when over "
                                                               "settle_frames its vertices have strayed on average "
                                                               "no further than moving at this speed would take "
                                                               "them (m/s); film fluttering at a contact is not "
                                                               "waited for")
-    cloth_collision_quality: int = Field(2, ge=1, le=20, description="deformable waves: collision passes per "
+    cloth_collision_quality: int = Field(4, ge=1, le=20, description="deformable waves: collision passes per "
                                                                      "cloth step (fewer let film through thin parts)")
 
     @model_validator(mode="after")

@@ -54,11 +54,11 @@ def test_sheets_are_closed_where_claimed_sized_as_asked_and_finely_and_evenly_tr
             np.isclose(np.abs(mesh.vertices[boundary.ravel(), 1]), extents[1] / 2)
         assert rim.all() and np.ptp(mesh.vertices[:, 2]) == 0
     assert np.allclose(mesh.extents, extents, atol=1e-9)
-    # the solver's springs: near-uniform edges of about 6-15 mm (a cell count rounded to a multiple of 4 stretches that a little), few slivers
+    # the solver's springs: near-uniform edges of about 12-30 mm (a cell count rounded to a multiple of 4 stretches that a little), few slivers
     lengths = edge_lengths_mm(mesh)
-    assert 5.5 <= np.median(lengths) <= 17.5 and np.percentile(lengths, 95) <= 23.5 and lengths.max() <= 26.0
+    assert 11.0 <= np.median(lengths) <= 30.0 and np.percentile(lengths, 95) <= 40.0 and lengths.max() <= 45.0
     assert np.percentile(lengths, 2) >= 2.0
-    assert 400 <= len(mesh.vertices) <= 700  # about TARGET_VERTICES: the cloth's cost grows with it
+    assert 150 <= len(mesh.vertices) <= 320  # about TARGET_VERTICES: the cloth's cost grows with it
 
 
 @pytest.mark.parametrize("shape, dims, extents, closed", CASES, ids=IDS)

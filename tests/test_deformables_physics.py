@@ -105,8 +105,8 @@ def test_a_rigid_part_dropped_after_the_pouch_lands_on_it(dropped):
     # films' collision distances alone are 5 mm)
     assert part.bounds[0, 2] > box.bounds[1, 2] + 0.005
     # each point of its underside is above the film's top under it (the film's vertices within
-    # 10 mm of it, one or two of its ~15 mm triangles), within 3 mm: Bullet's contact margin
-    # (0.5 mm) and the triangles' sag between vertices
+    # 10 mm of it, about one of its 12-25 mm triangles), within 3 mm: Bullet's contact margin
+    # (0.5 mm) and what the film's convex pieces bridge between vertices
     points = part.sample(2000, seed=0)
     underside = points[points[:, 2] < part.bounds[0, 2] + 0.002]
     checked = 0
@@ -175,8 +175,8 @@ def test_the_second_pouch_of_a_wave_drapes_over_the_first_not_through_it():
     # the first lies on the box and the second on it: over the box's middle the upper pouch is higher
     assert np.median(over_middle(upper)[:, 2]) > np.median(over_middle(result.deformed[2])[:, 2]) + 0.003
     # and almost nowhere under it (a flattened pouch's inside is not defined where its films crossed,
-    # so this looks up from each vertex rather than asking what is inside): measured 14 of 476, where
-    # it hangs beside the box under the first one's overhang or pokes between its 15 mm triangles
+    # so this looks up from each vertex rather than asking what is inside): measured 8 of 238, where
+    # it hangs beside the box under the first one's overhang or pokes between its 12-25 mm triangles
     under = lower.ray.intersects_any(upper + [0.0, 0.0, 1e-4], np.tile([0.0, 0.0, 1.0], (len(upper), 1)))
     assert under.mean() < 0.05, under.sum()
 
@@ -186,7 +186,7 @@ def test_a_sheet_is_calm_on_its_vertices_mean_stray_not_its_worst():
 
     physics = validate({}, "calm test").physics
     frames = physics.settle_frames + 1
-    seconds = (frames - 1) / physics.fps
+    seconds = (frames - 1) / physics.cloth_fps
     limit = physics.cloth_settle_speed * seconds  # 4.7 mm at the defaults
     rng = np.random.default_rng(0)
     rest = rng.uniform(-0.1, 0.1, (400, 3))
@@ -195,8 +195,33 @@ def test_a_sheet_is_calm_on_its_vertices_mean_stray_not_its_worst():
     flutter[:, :5] += rng.uniform(-0.02, 0.02, (frames, 5, 3))
     assert cloth.calm(flutter, physics)
     # the whole sheet sliding at 1.5x the calm speed: not calm
-    t = np.arange(frames)[:, None, None] / physics.fps
+    t = np.arange(frames)[:, None, None] / physics.cloth_fps
     slide = rest + t * np.array([1.5 * physics.cloth_settle_speed, 0.0, 0.0])
     assert not cloth.calm(slide, physics)
     assert cloth.calm(rest + t * np.array([0.5 * physics.cloth_settle_speed, 0.0, 0.0]), physics)
     assert limit > 0.004
+
+
+def test_a_frozen_sheets_convex_patches_cover_every_face_and_stay_local():
+    from generator.blender import physics
+    from generator.geometry import shapes
+
+    rest = shapes.object_geometry("cloth", {"length_m": 0.35, "width_m": 0.3}).mesh
+    # draped over a ridge along y: a tent whose flanks fall 45 degrees
+    x, y = rest.vertices[:, 0], rest.vertices[:, 1]
+    shape = np.column_stack([x * np.cos(np.pi / 4), y, 0.2 - np.abs(x) * np.sin(np.pi / 4)])
+    patches = physics.sheet_patches(np.asarray(rest.vertices), shape, np.asarray(rest.faces))
+    assert 20 <= len(patches) <= 60  # 5 cm cells over 35 x 30 cm
+    hulls = [trimesh.convex.convex_hull(p) for p in patches]
+    # every point of the draped surface is inside some piece (Bullet meets all of the film) ...
+    surface = trimesh.Trimesh(shape, rest.faces, process=False).sample(3000, seed=1)
+    inside = np.zeros(len(surface), bool)
+    for hull in hulls:
+        inside |= trimesh.proximity.signed_distance(hull, surface) > -1e-7
+    assert inside.all(), (~inside).sum()
+    # ... and each piece is local: no wider than about a cell, so it bridges a fold by little
+    for points in patches:
+        assert np.ptp(points[:, :2], axis=0).max() < 1.5 * physics.SHEET_PATCH_M
+    # a flat patch is given the piece's thickness across its plane, not zero volume
+    flat = physics.sheet_patches(np.asarray(rest.vertices), np.asarray(rest.vertices), np.asarray(rest.faces))
+    assert all(np.isclose(np.ptp(p[:, 2]), physics.SHEET_PATCH_THICKNESS_M) for p in flat)

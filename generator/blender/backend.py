@@ -164,7 +164,7 @@ def drop(scene, built: BuiltScene, recipe: SceneRecipe, config: Config, library:
     proxies = [p.name for p in (physics.add_hull_proxy(obj) for obj in rigid) if p is not None]
     world = physics.DropWorld(scene, bodies, passive, config.physics)
     try:
-        return _drop_waves(world, objects, instance_ids, recipe, config, library, start)
+        return _drop_waves(world, objects, instance_ids, recipe, config, library, start, proxies)
     finally:  # the reduced hulls are for Bullet only: nothing after the drop sees them
         world.close()
         for name in proxies:
@@ -195,8 +195,10 @@ def _position(obj, sheets: set) -> np.ndarray:
 
 
 def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, recipe: SceneRecipe, config: Config,
-                library: Library, start: float) -> PhysicsResult:
+                library: Library, start: float, proxies: list) -> PhysicsResult:
+    """The waves of ``drop``; the collision proxies it makes are appended to ``proxies``."""
     cfg = config.physics
+    recipe_objects = {i.instance_id: i for i in recipe.objects}
     sheets = {objects[i.instance_id] for i in recipe.objects if library.is_deformable(i.template)}
     rigid = [o for o in objects.values() if o not in sheets]
     thinnest = _thinnest_piece_m(rigid) if rigid else 0.0
@@ -238,7 +240,10 @@ def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, rec
                     elif obj in sheets and instance_ids[obj.name] not in deformed:
                         deformed[instance_ids[obj.name]] = cloth.world_vertices(obj, evaluated=False)
                         # later rigid waves land on its settled shape
-                        world.passive[obj] = "MESH"
+                        member = recipe_objects[instance_ids[obj.name]]
+                        proxies += [p.name for p in physics.add_sheet_patches(
+                            obj, library.mesh(member.template, member.dimensions))]
+                        world.passive[obj] = "COMPOUND"
 
     poses = {instance_ids[o.name]: scene_build.object_matrix_world(o) for objs in kept.values() for o in objs}
     if not poses:

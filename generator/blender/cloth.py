@@ -15,7 +15,7 @@ from generator.library.templates import ClothParams
 CLOTH = "binsynth_cloth"
 COLLISION = "binsynth_collision"
 # Blender's cloth advances 1/25 s of its own clock per frame at time scale 1, whatever the scene's
-# frame rate: scaled so that a cloth frame lasts as long as a Bullet frame (1 / physics.fps).
+# frame rate: scaled so that a cloth frame lasts 1 / physics.cloth_fps.
 CLOTH_BASE_FPS = 25.0
 # A collider's own share of the collision distance (Blender adds it to the sheet's distance_min);
 # the sheet's thickness carries the rest. Blender's default, 2 cm, would float bags off everything.
@@ -63,7 +63,7 @@ def make_cloth(obj, params: ClothParams, mass_kg: float, cfg: PhysicsConfig, fra
     modifier = obj.modifiers.new(CLOTH, "CLOTH")
     settings, collision = modifier.settings, modifier.collision_settings
     settings.quality = cfg.cloth_quality
-    settings.time_scale = CLOTH_BASE_FPS / cfg.fps
+    settings.time_scale = CLOTH_BASE_FPS / cfg.cloth_fps
     settings.mass = mass_kg * CLOTH_MASS_UNIT / len(obj.data.vertices)  # Blender's mass is per vertex
     settings.air_damping = 0.0
     settings.tension_stiffness = params.tension_stiffness
@@ -115,7 +115,7 @@ def calm(window: np.ndarray, cfg: PhysicsConfig) -> bool:
     not the worst vertex: film at a contact keeps fluttering (measured on 5.0.1, a flattened pouch
     on the bin floor: its centroid moved 0.2 mm over 8 frames, its vertices 3 mm on average and up
     to 14 mm, for hundreds of frames, each slower than the last as the contacts grew)."""
-    seconds = (len(window) - 1) / cfg.fps
+    seconds = (len(window) - 1) / cfg.cloth_fps
     stray = np.linalg.norm(window - window[0], axis=2).max(axis=0)
     return bool(stray.mean() < cfg.cloth_settle_speed * seconds)
 
@@ -125,7 +125,7 @@ def simulate(scene, sheet, cfg: PhysicsConfig, gone: Callable[[np.ndarray], np.n
     last ``settle_frames`` frames or left the bin (``gone``: (n, 3) positions -> mask, here of its
     vertex centroid), within ``max_frames``; the sheet is left at its last frame. Returns (frames
     run, settled)."""
-    scene.render.fps, scene.render.fps_base = cfg.fps, 1.0
+    scene.render.fps, scene.render.fps_base = cfg.cloth_fps, 1.0
     scene.frame_start, scene.frame_end = 1, cfg.max_frames + 1
     scene.frame_set(1)
     window = deque([world_vertices(sheet)], maxlen=cfg.settle_frames + 1)

@@ -18,6 +18,9 @@ from generator.config import PhysicsConfig
 # 15x a box per frame (bench/RESULTS.md). Hulls with more points collide as a reduced hull.
 MAX_HULL_POINTS = 48
 HULL_PROXY_SUFFIX = "_collision_hull"
+SHEET_PATCH_SUFFIX = "_collision_patch"
+SHEET_PATCH_M = 0.05
+SHEET_PATCH_THICKNESS_M = 0.001
 GRAVITY = 9.81
 
 
@@ -86,16 +89,54 @@ def add_hull_proxy(obj):
     local = np.empty(len(mesh.vertices) * 3)
     mesh.vertices.foreach_get("co", local)
     hull = reduced_hull(local.reshape(-1, 3), MAX_HULL_POINTS)  # read at call time: the bench turns it off
-    if hull is None:
-        return None
-    data = bpy.data.meshes.new(obj.name + HULL_PROXY_SUFFIX)
-    data.from_pydata(hull.vertices.tolist(), [], hull.faces.tolist())
-    child = bpy.data.objects.new(obj.name + HULL_PROXY_SUFFIX, data)
+    return None if hull is None else _hull_child(obj, obj.name + HULL_PROXY_SUFFIX, hull.vertices, hull.faces)
+
+
+def _hull_child(obj, name: str, vertices: np.ndarray, faces: np.ndarray | None = None):
+    """A hidden child of ``obj`` whose mesh holds ``vertices`` (in ``obj``'s frame; ``faces`` only to
+    show it), one convex part of ``obj``'s compound: Bullet's convex hull shape is made of the points."""
+    data = bpy.data.meshes.new(name)
+    data.from_pydata(np.asarray(vertices).tolist(), [], [] if faces is None else np.asarray(faces).tolist())
+    child = bpy.data.objects.new(name, data)
     obj.users_collection[0].objects.link(child)
     child.parent = obj  # at identity parent inverse: the child's vertices are in the object's frame
     child.hide_render = True
     child.display_type = "WIRE"
     return child
+
+
+def sheet_patches(rest: np.ndarray, shape: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
+    """Point sets whose convex hulls together cover a settled sheet: its rest mesh (``rest``, (V, 3))
+    cut into cells of about SHEET_PATCH_M across its two longest extents, each cell's faces (by their
+    rest centroids) taken at their settled positions (``shape``, (V, 3), the rest order). A cell holds
+    both film layers of a bag where they lie, so its hull is solid; cells share the vertices on their
+    borders, so the hulls leave no gaps. Each set is doubled SHEET_PATCH_THICKNESS_M apart across its
+    thinnest direction: a flat patch has no volume of its own."""
+    extent = rest.max(axis=0) - rest.min(axis=0)
+    axes = np.argsort(extent)[::-1][:2]
+    centroids = rest[faces].mean(axis=1)[:, axes]
+    counts = np.maximum(1, np.round(extent[axes] / SHEET_PATCH_M)).astype(int)
+    cell = np.minimum((centroids - rest.min(axis=0)[axes]) / extent[axes] * counts, counts - 1).astype(int)
+    keys = cell[:, 0] * counts[1] + cell[:, 1]
+    patches = []
+    for key in np.unique(keys):
+        points = shape[np.unique(faces[keys == key])]
+        thinnest = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)[2][-1]
+        offset = thinnest * SHEET_PATCH_THICKNESS_M / 2
+        patches.append(np.vstack([points + offset, points - offset]))
+    return patches
+
+
+def add_sheet_patches(obj, rest: trimesh.Trimesh) -> list:
+    """Give a frozen sheet (its mesh its settled world shape, at an identity transform, in the
+    vertex order of its rest mesh ``rest``) hidden children holding ``sheet_patches``, so Bullet meets
+    it as a compound of convex pieces. As one triangle mesh, six settled sheets made each frame of
+    the rigid wave dropped on them 6-7x dearer (5.0.1, bench/bench_deformables.py). Returns the
+    children."""
+    shape = np.empty(len(obj.data.vertices) * 3)
+    obj.data.vertices.foreach_get("co", shape)
+    pieces = sheet_patches(np.asarray(rest.vertices), shape.reshape(-1, 3), np.asarray(rest.faces))
+    return [_hull_child(obj, f"{obj.name}{SHEET_PATCH_SUFFIX}_{k:03d}", points) for k, points in enumerate(pieces)]
 
 
 def substeps_for(cfg: PhysicsConfig, thinnest_m: float, speed_m_s: float) -> int:
@@ -242,6 +283,9 @@ class DropWorld:
             self.world = compat.rigid_body_world_add(self.scene)
             for obj, shape in self.passive.items():
                 _setup_body(self.world, obj, "PASSIVE", shape, self.cfg)
+                if shape == "COMPOUND":
+                    for part in obj.children:
+                        _setup_body(self.world, part, "PASSIVE", "CONVEX_HULL", self.cfg)
         for objects, body_type in ((frozen, "PASSIVE"), (dynamic, "ACTIVE")):
             for obj in objects:
                 if obj not in self.types:

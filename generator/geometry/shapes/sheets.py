@@ -2,12 +2,13 @@
 that Blender's cloth solver runs on, one vertex per grid node in a fixed order.
 
 The cloth solver's springs run along the mesh edges and its cost grows with the vertex count, so
-the grid spacing is chosen per instance: about ``TARGET_VERTICES`` vertices (430-630 over the
+the grid spacing is chosen per instance: about ``TARGET_VERTICES`` vertices (190-290 over the
 templates' ranges), spacing kept within ``MIN_SPACING_M``-``MAX_SPACING_M`` (cell diagonals up
-to 21 mm). At 1300 vertices (9 mm) a logistics scene's six sheets took 22-37 s of cloth against
-3.3-8.2 s at 500 (5.0.1, bench/bench_deformables.py), and the finer film buckled into more crumples.
-Cell counts are multiples of 4, so the quarter, half and three-quarter points of every side (where keypoints sit) are grid nodes.
-"""
+to 42 mm). At 1300 vertices (9 mm) a logistics scene's six sheets took 22-37 s of cloth, at 500
+3.3-8.2 s, at 200 about 1-1.5 s (5.0.1, bench/bench_deformables.py; the last with Blender's own
+25 fps cloth clock); the finer film buckled into more crumples, the coarser shows its facets at a
+close look. Cell counts are multiples of 4, so the quarter, half and three-quarter points of every
+side (where keypoints sit) are grid nodes."""
 
 from __future__ import annotations
 
@@ -16,9 +17,9 @@ import math
 import numpy as np
 import trimesh
 
-TARGET_VERTICES = 500
+TARGET_VERTICES = 200
 MIN_SPACING_M = 0.006
-MAX_SPACING_M = 0.015
+MAX_SPACING_M = 0.03
 KEY_DECIMALS = 12  # nodes are rounded to this many decimals: a seam node of the front and the back is one vertex
 
 
