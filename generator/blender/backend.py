@@ -238,11 +238,11 @@ def _drop_waves(world: physics.DropWorld, objects: dict, instance_ids: dict, rec
                         deformed.pop(instance_ids[obj.name], None)
                         _remove(obj)
                     elif obj in sheets and instance_ids[obj.name] not in deformed:
-                        deformed[instance_ids[obj.name]] = cloth.world_vertices(obj, evaluated=False)
+                        shape = deformed[instance_ids[obj.name]] = cloth.world_vertices(obj, evaluated=False)
                         # later rigid waves land on its settled shape
                         member = recipe_objects[instance_ids[obj.name]]
                         proxies += [p.name for p in physics.add_sheet_patches(
-                            obj, library.mesh(member.template, member.dimensions))]
+                            obj, library.mesh(member.template, member.dimensions), shape)]
                         world.passive[obj] = "COMPOUND"
 
     poses = {instance_ids[o.name]: scene_build.object_matrix_world(o) for objs in kept.values() for o in objs}

@@ -127,15 +127,13 @@ def sheet_patches(rest: np.ndarray, shape: np.ndarray, faces: np.ndarray) -> lis
     return patches
 
 
-def add_sheet_patches(obj, rest: trimesh.Trimesh) -> list:
-    """Give a frozen sheet (its mesh its settled world shape, at an identity transform, in the
-    vertex order of its rest mesh ``rest``) hidden children holding ``sheet_patches``, so Bullet meets
-    it as a compound of convex pieces. As one triangle mesh, six settled sheets made each frame of
-    the rigid wave dropped on them 6-7x dearer (5.0.1, bench/bench_deformables.py). Returns the
-    children."""
-    shape = np.empty(len(obj.data.vertices) * 3)
-    obj.data.vertices.foreach_get("co", shape)
-    pieces = sheet_patches(np.asarray(rest.vertices), shape.reshape(-1, 3), np.asarray(rest.faces))
+def add_sheet_patches(obj, rest: trimesh.Trimesh, shape: np.ndarray) -> list:
+    """Give a frozen sheet (at an identity transform; ``shape`` its settled (V, 3) world vertices in
+    the vertex order of its rest mesh ``rest``) hidden children holding ``sheet_patches``, so Bullet
+    meets it as a compound of convex pieces. As one triangle mesh, six settled sheets made each
+    frame of the rigid wave dropped on them 6-7x dearer (5.0.1, bench/bench_deformables.py).
+    Returns the children."""
+    pieces = sheet_patches(np.asarray(rest.vertices), shape, np.asarray(rest.faces))
     return [_hull_child(obj, f"{obj.name}{SHEET_PATCH_SUFFIX}_{k:03d}", points) for k, points in enumerate(pieces)]
 
 
@@ -177,12 +175,17 @@ def _setup_body(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, para
         body.deactivate_angular_velocity = cfg.settle_angular_speed
 
 
+def _setup_shape(world, obj, body_type: str, shape: str, cfg: PhysicsConfig, params: BodyParams | None = None) -> None:
+    """``obj`` as a body of ``shape``; a COMPOUND's parts are its children, each its convex hull."""
+    _setup_body(world, obj, body_type, shape, cfg, params)
+    if shape == "COMPOUND":
+        for part in obj.children:  # Bullet's compound takes its friction from the children
+            _setup_body(world, part, body_type, "CONVEX_HULL", cfg, params, mass=False)
+
+
 def _add_object(world, obj, body_type: str, cfg: PhysicsConfig, params: BodyParams) -> None:
     """A dropped object: the compound of its children's convex hulls if it has children, else its hull."""
-    parts = list(obj.children)
-    _setup_body(world, obj, body_type, "COMPOUND" if parts else "CONVEX_HULL", cfg, params)
-    for part in parts:  # Bullet's compound takes its friction from the children
-        _setup_body(world, part, body_type, "CONVEX_HULL", cfg, params, mass=False)
+    _setup_shape(world, obj, body_type, "COMPOUND" if obj.children else "CONVEX_HULL", cfg, params)
 
 
 # Once a wave has landed and all but a few of its bodies have come to rest, the rest holds up the
@@ -282,10 +285,7 @@ class DropWorld:
         if self.world is None:
             self.world = compat.rigid_body_world_add(self.scene)
             for obj, shape in self.passive.items():
-                _setup_body(self.world, obj, "PASSIVE", shape, self.cfg)
-                if shape == "COMPOUND":
-                    for part in obj.children:
-                        _setup_body(self.world, part, "PASSIVE", "CONVEX_HULL", self.cfg)
+                _setup_shape(self.world, obj, "PASSIVE", shape, self.cfg)
         for objects, body_type in ((frozen, "PASSIVE"), (dynamic, "ACTIVE")):
             for obj in objects:
                 if obj not in self.types:
