@@ -278,3 +278,28 @@ def test_a_640x480_view_of_20_objects_has_its_shadows_left_of_the_casters():
     assert holes.sum() > 1000 and caster_to_the_right[holes].all()
     right_of_a_caster = (ids == 0) & np.roll(casters, 1, axis=1) & ~caster_to_the_right
     assert right_of_a_caster.sum() > 100 and (geometric[right_of_a_caster] > 0).all()
+
+
+def test_a_sheet_over_a_box_is_seen_and_casts_its_shadow_with_rigid_objects_in_the_scene():
+    from generator.geometry.raster import TWO_SIDED
+
+    # a film (open, two-sided) 0.2 m above the floor over a box 0.1 m tall, beside a second box
+    sheet = _quad([[-0.2, -0.2, 0.2], [0.2, -0.2, 0.2], [0.2, 0.2, 0.2], [-0.2, 0.2, 0.2]])
+    sheet.metadata[TWO_SIDED] = True
+    meshes = {1: _box((0.1, 0.1, 0.1), (0.0, 0.0, 0.05)), 2: _box((0.1, 0.1, 0.1), (0.5, 0.0, 0.05)), 3: sheet}
+    K, T = _K(200.0), _down(1.0)
+    behind = depth_behind(K, T, WIDTH, HEIGHT, meshes, [2], _floor())
+    # the film's pixels (|x|, |y| < 0.2 m at 0.8 m: within 50 px of the centre) are 0.8 m away, not
+    # the box under it (0.9 m) nor the floor (1 m)
+    middle = behind[HEIGHT // 2 - 40:HEIGHT // 2 + 40, WIDTH // 2 - 40:WIDTH // 2 + 40]
+    assert np.allclose(middle, 0.8, atol=1e-6)
+    # the projector 0.1 m along +x: the film's edge (x = -0.2 at 0.8 m) shadows the floor from
+    # x = 0.1 - 0.3 * 1 / 0.8 = -0.275 to where the camera's view of the floor begins past the film
+    # (x = -0.2 / 0.8 = -0.25); the pixel centre at x = -0.2625 lies in that band, -0.3025 beyond it
+    cfg = DepthSensorConfig(model="structured_light", projector_baseline_m=0.1, axial_noise=(0.0, 0.0, 0.0))
+    depth, ids = _render(meshes, _floor(), K, T)
+    sensor = structured_light_depth(depth, ids, K, T, meshes, _floor(), [], [], cfg, _rng())
+    row = HEIGHT // 2
+    shadowed, lit = (int(round(WIDTH / 2 + 200.0 * x - 0.5)) for x in (-0.2625, -0.3025))
+    assert depth[row, shadowed] == pytest.approx(1.0) and depth[row, lit] == pytest.approx(1.0)
+    assert sensor[row, shadowed] == 0.0 and sensor[row, lit] > 0.0

@@ -298,22 +298,23 @@ def _scene_depth(T_frame_from_world: np.ndarray, meshes: list, bin_mesh, K: np.n
     """Nearest planar depth seen by a pinhole (K, pose) of the world-frame objects (closed: back faces
     culled; a deformable's sheet two-sided) and the bin (two-sided: an authored bin may be open or
     single-sided); inf where none."""
-    near = np.full((height, width), np.inf)
-    sheets = [mesh for mesh in meshes if not cull_back_faces(mesh)]
-    meshes = [mesh for mesh in meshes if cull_back_faces(mesh)]
-    for sheet in sheets:
-        near = np.minimum(near, rasterize_depth(to_camera(np.asarray(sheet.vertices, float), T_frame_from_world),
-                                                np.asarray(sheet.faces), K, width, height, cull_back_faces=False))
-    if meshes:  # one call for all objects: the rasteriser batches triangles across meshes
-        starts = np.cumsum([0] + [len(mesh.vertices) for mesh in meshes[:-1]])
-        vertices = np.concatenate([np.asarray(mesh.vertices, float) for mesh in meshes])
-        faces = np.concatenate([np.asarray(mesh.faces) + start for mesh, start in zip(meshes, starts)])
-        near = rasterize_depth(to_camera(vertices, T_frame_from_world), faces, K, width, height)
-    if bin_mesh is not None:
-        bin_vertices = to_camera(np.asarray(bin_mesh.vertices, float), T_frame_from_world)
-        near = np.minimum(near, rasterize_depth(bin_vertices, np.asarray(bin_mesh.faces), K, width, height,
-                                                cull_back_faces=False))
-    return near
+    closed = [mesh for mesh in meshes if cull_back_faces(mesh)]
+    two_sided = [mesh for mesh in meshes if not cull_back_faces(mesh)] + ([bin_mesh] if bin_mesh is not None else [])
+    return np.minimum(_nearest_depth(T_frame_from_world, closed, K, width, height, cull_back_faces=True),
+                      _nearest_depth(T_frame_from_world, two_sided, K, width, height, cull_back_faces=False))
+
+
+def _nearest_depth(T_frame_from_world: np.ndarray, meshes: list, K: np.ndarray, width: int, height: int,
+                   cull_back_faces: bool) -> np.ndarray:
+    """Nearest planar depth of ``meshes`` (world frame), inf where none: one call for all of them, as
+    the rasteriser batches triangles across meshes."""
+    if not meshes:
+        return np.full((height, width), np.inf)
+    starts = np.cumsum([0] + [len(mesh.vertices) for mesh in meshes[:-1]])
+    vertices = np.concatenate([np.asarray(mesh.vertices, float) for mesh in meshes])
+    faces = np.concatenate([np.asarray(mesh.faces) + start for mesh, start in zip(meshes, starts)])
+    return rasterize_depth(to_camera(vertices, T_frame_from_world), faces, K, width, height,
+                           cull_back_faces=cull_back_faces)
 
 
 def _check_depth(depth: np.ndarray, instance_map: np.ndarray) -> np.ndarray:
