@@ -14,6 +14,7 @@ import yaml
 from generator.config import Config, validate
 from generator.errors import ConfigError
 from generator.geometry import shapes
+from generator.geometry.shapes import cloths
 from generator.library import object_geometry, resolve
 from generator.library.templates import parse_template
 from generator.recipe import sample_dimensions
@@ -97,6 +98,7 @@ BUILD = """
 import hashlib, sys
 import numpy as np
 from generator.geometry import shapes
+from generator.geometry.shapes import cloths
 g = shapes.object_geometry(sys.argv[1], {k: float(v) for k, v in (a.split('=') for a in sys.argv[2:])})
 print(hashlib.sha256(np.ascontiguousarray(g.mesh.vertices).tobytes() + np.ascontiguousarray(g.mesh.faces, '<i8').tobytes()
                      + np.ascontiguousarray(g.keypoints).tobytes()).hexdigest())
@@ -195,8 +197,8 @@ def test_a_user_mesh_whose_sidecar_says_deformable_is_an_open_sheet_centred_on_i
     assert np.allclose(points, [[0.1, 0.1, 0.0], [0.0, 0.0, 0.0]], atol=1e-9)  # each on its nearest vertex
     assert library.mass_kg("napkin", {"scale": 2.0}) == pytest.approx(0.08)  # four times the area
     (part,) = library.superquadrics("napkin", {"scale": 1.0})
-    assert np.allclose(part.scale, [0.1, 0.1, object_geometry.SHEET_HALF_THICKNESS_M])
-    assert np.allclose(part.t, [0.0, 0.0, -object_geometry.SHEET_HALF_THICKNESS_M])  # the sheet is its top face
+    assert np.allclose(part.scale, [0.1, 0.1, cloths.SHEET_HALF_THICKNESS_M])
+    assert np.allclose(part.t, [0.0, 0.0, -cloths.SHEET_HALF_THICKNESS_M])  # the sheet is its top face
 
 
 def test_a_deformable_user_sheet_with_pressure_or_a_render_mesh_is_refused(tmp_path):

@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from generator.geometry import meshes, shapes
+from generator.geometry.shapes import cloths
 from generator.errors import ConfigError
 from generator.schema import Vector3
 from generator.geometry.superquadric_fit import MeshFit
@@ -37,7 +38,6 @@ SYMMETRY_MATCH_TOL = 0.05  # a symmetry must map each keypoint within this share
 RENDER_FRAME_TOL = 0.02
 # a deformable without mass_kg: a 50 um polyethylene film (920 kg/m^3) is 0.046 kg/m^2; bags hold something
 FILM_AREAL_DENSITY = 0.05  # kg per m^2 of its sheet (all faces)
-SHEET_HALF_THICKNESS_M = 0.001  # of a flat sheet's superquadric: a part needs some thickness
 
 
 def _read_only(array, dtype=float) -> np.ndarray:
@@ -189,7 +189,7 @@ def _sheet_superquadric(mesh: trimesh.Trimesh) -> list[tuple]:
     """A deformable mesh's rest shape as one box-like part over its bounds (its labels fit parts to
     the deformed mesh of each scene; a fit of an open sheet at rest has no inside to go by). A flat
     sheet gets a thin slab whose top face it is (as the cloth shape's, generator/geometry/shapes/cloths.py)."""
-    half = np.maximum(mesh.extents / 2, SHEET_HALF_THICKNESS_M)
+    half = np.maximum(mesh.extents / 2, cloths.SHEET_HALF_THICKNESS_M)
     centre = mesh.bounds.mean(axis=0)
     centre[2] = mesh.bounds[1][2] - half[2]
     return [(0.1, 0.1, tuple(float(h) for h in half), tuple(float(c) for c in centre), ((0.0, 0.0, 1.0), 0.0))]

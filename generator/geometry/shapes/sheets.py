@@ -43,12 +43,18 @@ def grid_sheet(xs: np.ndarray, ys: np.ndarray) -> trimesh.Trimesh:
     The diagonals alternate cell by cell, so the sheet bends alike in every direction."""
     nx, ny = len(xs), len(ys)
     vertices = np.column_stack([np.repeat(xs, ny), np.tile(ys, nx), np.zeros(nx * ny)])
+    return trimesh.Trimesh(vertices, np.asarray(grid_faces(np.arange(nx * ny).reshape(nx, ny))), process=False)
+
+
+def grid_faces(grid: np.ndarray) -> list[tuple[int, int, int]]:
+    """Two triangles per cell of the (n, m) grid of vertex indices, the diagonals alternating cell by
+    cell."""
     faces = []
-    for i in range(nx - 1):
-        for j in range(ny - 1):
-            a, b, c, d = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
+    for i in range(grid.shape[0] - 1):
+        for j in range(grid.shape[1] - 1):
+            a, b, c, d = grid[i, j], grid[i + 1, j], grid[i + 1, j + 1], grid[i, j + 1]
             faces += [(a, b, c), (a, c, d)] if (i + j) % 2 == 0 else [(a, b, d), (b, c, d)]
-    return trimesh.Trimesh(vertices, np.asarray(faces), process=False)
+    return faces
 
 
 class Pillow:
@@ -87,12 +93,7 @@ class Pillow:
             for w, (where, k) in enumerate(self.loop):
                 key = tuple(self.point(i, where, k))
                 grid[i, w] = index.setdefault(key, len(index))
-        faces = []
-        for i in range(len(self.across) - 1):
-            for w in range(len(self.loop) - 1):
-                a, b, c, d = grid[i, w], grid[i + 1, w], grid[i + 1, w + 1], grid[i, w + 1]
-                faces += [(a, b, c), (a, c, d)] if (i + w) % 2 == 0 else [(a, b, d), (b, c, d)]
-        faces = np.asarray([f for f in faces if len(set(f)) == 3])  # a seam's collapsed corners
+        faces = np.asarray([f for f in grid_faces(grid) if len(set(f)) == 3])  # a seam's collapsed corners
         mesh = trimesh.Trimesh(np.array(list(index), float), faces, process=False)
         if mesh.volume < 0:
             mesh.invert()
