@@ -43,7 +43,7 @@ def _scene(config, library, scene_id: int) -> dict:
     gravity = gravity_layout(meshes, *recipe.bin.inner_rim_half_extents(), config.labels, recipe.bin.centre_xy())
     top = {i for i, layer in zip(gravity.instance_ids, gravity.layers) if layer == LAYER_TOP}
     start = time.perf_counter()
-    grasps = labelling.label_scene(recipe, physics, library, bin_mesh, config.grasps)
+    grasps = labelling.label_scene(recipe, physics, library, bin_mesh, config.grasps, meshes)
     seconds = time.perf_counter() - start
     jaw, suction = grasps.parallel_jaw, grasps.suction
     objects = []

@@ -264,8 +264,8 @@ def _scene_objects(dataset: DatasetReader, scene_id: int,
     objects, models = {}, dict(class_models)
     deformable = dataset.deformable_ids(scene_id)  # no model and no pose in BOP: left out (their pixels stay in depth/)
     rigid = {i: o for i, o in dataset.objects(scene_id).items() if i not in deformable}
-    meshes = {i: dataset.library.mesh(o["template"], o["dimensions"]) for i, o in rigid.items()}
-    for (instance_id, obj), mesh in zip(rigid.items(), meshes.values()):
+    for instance_id, obj in rigid.items():
+        mesh = dataset.library.mesh(obj["template"], obj["dimensions"])
         object_from_model = np.eye(4)
         object_from_model[:3, 3] = bbox_centre(mesh)
         obj_id = bop_object_id(dataset.library.template(obj["template"]), obj["category_id"], scene_id, instance_id)

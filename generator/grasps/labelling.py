@@ -23,10 +23,10 @@ def view_file(view_id: int) -> str:
     return f"grasps_{view_id:03d}.json"
 
 
-def label_scene(recipe, physics, library, bin_mesh, cfg, world_meshes: dict | None = None) -> SceneGrasps:
+def label_scene(recipe, physics, library, bin_mesh, cfg, world_meshes: dict) -> SceneGrasps:
     """Candidates per object (memoised by the library by mesh content), moved to the settled poses
     and checked. A deformable's are found on its settled sheet, per scene (``world_meshes``:
-    instance_id -> world mesh, as ``pipeline.scene_geometry`` builds them; rebuilt when None)."""
+    instance_id -> world mesh, as ``pipeline.scene_geometry`` builds them)."""
     settings = SamplingSettings.from_config(cfg)
     placed = []
     for inst in recipe.objects:
@@ -36,9 +36,7 @@ def label_scene(recipe, physics, library, bin_mesh, cfg, world_meshes: dict | No
         mass = library.mass_kg(inst.template, inst.dimensions)
         if inst.instance_id in physics.deformed:
             rest = library.mesh(inst.template, inst.dimensions)
-            sheet = (world_meshes or {}).get(inst.instance_id)
-            if sheet is None:
-                sheet = deformed.deformed_mesh(rest, physics.deformed[inst.instance_id])
+            sheet = world_meshes[inst.instance_id]
             # its frame is the world's; the weight hangs at the film's centre of mass
             placed.append(PlacedObject(inst.instance_id, np.eye(4), mass, sheet, sheet_grasps(sheet, rest, settings),
                                        centre_of_mass=deformed.centre_of_mass(sheet)))
