@@ -153,6 +153,8 @@ def validate_dataset(root: Path) -> list[str]:
     for scene_id in sorted(scene_ids, key=str):
         try:
             problems += _check_scene_record(dataset, scene_id, images, by_image)
+            if dataset.deformable_ids(scene_id):  # their settled sheets, checked once: the grasp check reads them
+                dataset.object_meshes(scene_id)
             problems += grasp_files.check_scene(dataset, scene_id)
         except DatasetError as exc:
             problems.append(f"scene {scene_id}: {exc}")
@@ -171,11 +173,6 @@ def _check_scene_record(dataset: DatasetReader, scene_id: int, images: dict, by_
     in_coco = {a["id"]: a for i in listed for a in by_image.get(i, [])}
     if {a["id"]: a for a in record["annotations"]} != in_coco:
         problems.append(f"scene {scene_id}: annotations differ between {dataset_files.SCENE_RECORD} and {dataset_files.ANNOTATIONS}")
-    if dataset.deformable_ids(scene_id):
-        try:
-            dataset.object_meshes(scene_id)  # reads and checks each deformable's settled sheet
-        except DatasetError as exc:
-            problems.append(f"scene {scene_id}: {exc}")
     for obj in record["objects"]:
         if is_deformable(obj):
             if obj["T_world_from_object"] is not None:

@@ -34,7 +34,6 @@ def test_deformables_drop_in_waves_of_their_own_and_a_rigid_wave_lands_on_them()
         assert all(len(k) == 1 for k in kinds.values())  # never a mixed wave
         assert sorted(kinds) == list(range(len(kinds)))  # numbered without gaps
         order = [kinds[w].pop() for w in sorted(kinds)]
-        assert recipe.deformable_waves(library) == [w for w, k in enumerate(order) if k == "deformable"]
         if "deformable" in order and order.count("rigid") >= 2:
             # three planned waves: some bags drape over the first rigid wave and another rigid wave follows
             assert order[-1] == "rigid"

@@ -370,7 +370,7 @@ def test_validate_names_a_damaged_sheet(pouch_dataset, tmp_path):
     sheet = sorted((copy / "scenes" / "000000").glob("deformed_*.ply"))[0]
     sheet.write_bytes(sheet.read_bytes()[:200])
     problems = validate_dataset(copy)
-    assert problems and all(sheet.name in p for p in problems), problems
+    assert len(problems) == 1 and sheet.name in problems[0], problems  # once, though the grasp check reads it too
 
 
 def test_labels_on_deformables_are_the_same_bytes_in_a_fresh_process(pouch_dataset, tmp_path):

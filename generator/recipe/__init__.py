@@ -38,7 +38,7 @@ class ObjectInstance:
     collision: str
     dimensions: dict[str, float]
     material: MaterialParams
-    wave: int  # a wave is all rigid or all deformable (SceneRecipe.deformable_waves)
+    wave: int  # a wave is all rigid or all deformable
     # Spawn position: x, y in world; z above the wave's spawn base (rim or pile top, known only
     # after the previous wave has settled). Rotation as a unit quaternion (w, x, y, z).
     spawn_offset: tuple[float, float, float]
@@ -59,11 +59,6 @@ class SceneRecipe:
     # "pile" (the floor, or the pile top): fill drops each wave into the free space above the pile.
     spawn_base: str = "rim"
     distractors: list[Distractor] = field(default_factory=list)  # render.distractors
-
-    def deformable_waves(self, library: Library) -> list[int]:
-        """The waves of deformables (a wave is all rigid or all deformable: ``library.is_deformable``
-        of any one of its objects' templates says which)."""
-        return sorted({o.wave for o in self.objects if library.is_deformable(o.template)})
 
     def to_dict(self) -> dict:
         data = asdict(self)
