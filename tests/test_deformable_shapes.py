@@ -98,7 +98,6 @@ BUILD = """
 import hashlib, sys
 import numpy as np
 from generator.geometry import shapes
-from generator.geometry.shapes import cloths
 g = shapes.object_geometry(sys.argv[1], {k: float(v) for k, v in (a.split('=') for a in sys.argv[2:])})
 print(hashlib.sha256(np.ascontiguousarray(g.mesh.vertices).tobytes() + np.ascontiguousarray(g.mesh.faces, '<i8').tobytes()
                      + np.ascontiguousarray(g.keypoints).tobytes()).hexdigest())

@@ -187,7 +187,7 @@ def test_a_sheet_is_calm_on_its_vertices_mean_stray_not_its_worst():
     physics = validate({}, "calm test").physics
     frames = physics.settle_frames + 1
     seconds = (frames - 1) / physics.cloth_fps
-    limit = physics.cloth_settle_speed * seconds  # 4.7 mm at the defaults
+    limit = physics.cloth_settle_speed * seconds  # 12.8 mm at the defaults
     rng = np.random.default_rng(0)
     rest = rng.uniform(-0.1, 0.1, (400, 3))
     # fluttering in place by up to 1 mm, and 5 of 400 vertices by 20 mm: calm

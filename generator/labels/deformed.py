@@ -41,6 +41,6 @@ def superquadrics(mesh: trimesh.Trimesh, settings: FitSettings) -> list:
     similarity-switch rounds (on draped sheets and squashed bags they found no better minimum, at
     twice the cost) and without a convex decomposition (which needs a closed mesh): about 2.4 s a
     1500-vertex sheet on a loaded 2-core machine, 5.5 s with the switch rounds (the shipped sheets have
-    about 500)."""
+    about 200)."""
     points, _ = trimesh.sample.sample_surface(mesh, settings.coarse_points, seed=FIT_SEED)
     return [canonical(fit_superquadric(points, replace(settings, switch_rounds=0)).sq)]
